@@ -1,0 +1,38 @@
+# Two commands do all the set-up on a fresh machine:
+#   make demo   generate a labelled city, render it, write previews (bootstraps .venv)
+#   make test   run the test suite (bootstraps .venv)
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# The CPU build of torch (the torch backend of the rasterizer; GPU support is optional). On this project's
+# machines `pip install torch==2.13.0` takes a local CPU wheel; elsewhere pick a CPU/CUDA build yourself.
+TORCH_SPEC ?= torch==2.13.0
+EXTRAS ?= test,torch
+DEMO_DIR ?= out/demo
+DEMO_GAUSSIANS ?= 300000
+
+.PHONY: demo test venv bench clean
+
+venv: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml Makefile
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH_SPEC)"
+	$(PY) -m pip install -q -e ".[$(EXTRAS)]"
+	touch $@
+
+test: venv
+	$(PY) -m pytest -q
+
+demo: venv
+	$(VENV)/bin/qg synth city --gaussians $(DEMO_GAUSSIANS) --seed 0 --out $(DEMO_DIR)/city
+	$(VENV)/bin/qg render $(DEMO_DIR)/city/scene.ply --cameras $(DEMO_DIR)/city/cameras.json \
+		--out $(DEMO_DIR)/renders --every 4 --contact-sheet $(DEMO_DIR)/renders.png
+	@echo "demo: scene in $(DEMO_DIR)/city, renders in $(DEMO_DIR)/renders, overview $(DEMO_DIR)/renders.png"
+
+bench: venv
+	$(PY) bench/render.py
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

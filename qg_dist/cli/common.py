@@ -1,0 +1,31 @@
+"""Arguments and loading shared by subcommands."""
+
+from __future__ import annotations
+
+import argparse
+
+from qg_dist.config import Config, ViewsConfig, apply_overrides, load_config
+
+
+def add_config_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="TOML", help="config file (see configs/default.toml); flags override it")
+
+
+def resolve_config(args: argparse.Namespace, **sections: dict) -> Config:
+    """Config from --config, then every flag that was given (None means not given)."""
+    cfg = load_config(getattr(args, "config", None))
+    given = {sec: {k: v for k, v in vals.items() if v is not None} for sec, vals in sections.items()}
+    return apply_overrides(cfg, {s: v for s, v in given.items() if v}, "command line")
+
+
+def load_views(cameras_path: str | None, scene, views: ViewsConfig):
+    """Cameras from an Inria cameras.json, or views generated around the scene's bounds."""
+    if cameras_path:
+        from qg_dist.cameras.inria_json import read_cameras_json
+
+        return read_cameras_json(cameras_path)
+    from qg_dist.cameras.generate import generate_views
+
+    lo, hi = scene.bounds()
+    return generate_views(views.kind, lo, hi, views.count, width=views.width, height=views.height,
+                          fov_deg=views.fov_deg)

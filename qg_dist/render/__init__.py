@@ -1,0 +1,1 @@
+"""Rasterization with maximum-weight maps (reference, numba CPU and torch backends)."""
