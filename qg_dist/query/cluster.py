@@ -1,0 +1,150 @@
+"""Multi-stage adaptive density clustering of the fused candidates (DESIGN.md, method step 4).
+
+The paper leaves the sub-steps loose; here they are exactly:
+
+- **kNN scale.** ``knn_scale(X, q)`` = the q-quantile of the distance from a point to its k-th nearest
+  neighbour (k = ``knn_k``), over a seeded sample of at most ``sample`` points (KD-tree, O(n) memory).
+- **Phase 1.** DBSCAN(eps1 = knn_scale(F, eps_quantile), min_samples) on F; C1 = the largest cluster.
+- **Phase 2 (SelectTightest).** DBSCAN(eps2 = split_factor * eps1, min_samples) on C1. Sub-clusters holding
+  at least ``min_sub_fraction`` of C1 are candidates; the one with the smallest mean pairwise distance is
+  C2. With fewer than two candidates, C2 = C1 (nothing to split).
+- **Phase 3.** DBSCAN(eps3 = knn_scale(C2, strict_quantile), strict_min_samples) on C2 — eps adapted to the
+  local density of C2 — and the result is its largest cluster (C2 itself if that leaves nothing).
+
+All DBSCAN passes use the grid DBSCAN of qg_dist/query/dbscan.py: O(n) memory at 10^6 points.
+``single_hdbscan`` is the ablation baseline (one HDBSCAN pass, largest cluster).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from qg_dist.query.dbscan import dbscan
+
+
+@dataclass(frozen=True)
+class ClusterParams:
+    knn_k: int = 8
+    eps_quantile: float = 0.9
+    min_samples: int = 8
+    split_factor: float = 0.5
+    min_sub_fraction: float = 0.1
+    strict_quantile: float = 0.75
+    strict_min_samples: int = 12
+    sample: int = 20000
+    seed: int = 0
+
+
+@dataclass
+class ClusterTrace:
+    """What each phase kept (indices into the input points), for measurement and debugging."""
+
+    eps: list[float] = field(default_factory=list)
+    sizes: list[int] = field(default_factory=list)  # |C1|, |C2|, |C3|
+
+
+def knn_scale(points: np.ndarray, k: int, quantile: float, *, sample: int = 20000, seed: int = 0) -> float:
+    n = len(points)
+    if n < 2:
+        return 0.0
+    k = min(k, n - 1)
+    rng = np.random.default_rng(seed)
+    q = points if n <= sample else points[rng.choice(n, sample, replace=False)]
+    d, _ = cKDTree(points).query(q, k=k + 1)
+    return float(np.quantile(d[:, k], quantile))
+
+
+def mean_pairwise_distance(points: np.ndarray, *, sample: int = 1500, seed: int = 0) -> float:
+    """Mean distance over distinct pairs, exact up to ``sample`` points (a seeded subsample beyond)."""
+    n = len(points)
+    if n < 2:
+        return 0.0
+    p = points if n <= sample else points[np.random.default_rng(seed).choice(n, sample, replace=False)]
+    d = np.sqrt(((p[:, None, :] - p[None, :, :]) ** 2).sum(-1))
+    return float(d.sum() / (len(p) * (len(p) - 1)))
+
+
+def _largest(labels: np.ndarray) -> np.ndarray:
+    """Indices of the largest cluster (ties: lowest label); empty if all noise."""
+    valid = labels[labels >= 0]
+    if len(valid) == 0:
+        return np.empty(0, np.int64)
+    return np.flatnonzero(labels == np.bincount(valid).argmax())
+
+
+def _tighten(points: np.ndarray, c1: np.ndarray, eps1: float, p: ClusterParams, trace: ClusterTrace) -> np.ndarray:
+    """Phases 2 and 3 on one phase-1 cluster (indices into points)."""
+    sub = dbscan(points[c1], p.split_factor * eps1, p.min_samples)
+    trace.eps.append(p.split_factor * eps1)
+    valid = sub[sub >= 0]
+    sizes = np.bincount(valid) if len(valid) else np.empty(0, np.int64)
+    cands = np.flatnonzero(sizes >= p.min_sub_fraction * len(c1))
+    if len(cands) >= 2:
+        spread = [mean_pairwise_distance(points[c1[sub == c]], seed=p.seed) for c in cands]
+        c2 = c1[sub == cands[int(np.argmin(spread))]]
+    else:
+        c2 = c1
+    trace.sizes.append(len(c2))
+    eps3 = knn_scale(points[c2], p.knn_k, p.strict_quantile, sample=p.sample, seed=p.seed)
+    trace.eps.append(eps3)
+    if eps3 <= 0:
+        trace.sizes.append(len(c2))
+        return c2
+    c3 = c2[_largest(dbscan(points[c2], eps3, p.strict_min_samples))]
+    if len(c3) == 0:
+        c3 = c2
+    trace.sizes.append(len(c3))
+    return c3
+
+
+def multi_stage(points: np.ndarray, params: ClusterParams = ClusterParams()) -> tuple[np.ndarray, ClusterTrace]:
+    """Indices into ``points`` [n, 3] of the retrieved instance, and the per-phase trace."""
+    trace = ClusterTrace()
+    pts = np.asarray(points, np.float64)
+    if len(pts) <= params.min_samples:
+        return np.arange(len(pts)), trace
+    eps1 = knn_scale(pts, params.knn_k, params.eps_quantile, sample=params.sample, seed=params.seed)
+    if eps1 <= 0:
+        return np.arange(len(pts)), trace
+    trace.eps.append(eps1)
+    c1 = _largest(dbscan(pts, eps1, params.min_samples))
+    trace.sizes.append(len(c1))
+    if len(c1) == 0:
+        return c1, trace
+    return _tighten(pts, c1, eps1, params, trace), trace
+
+
+def multi_stage_all(points: np.ndarray, params: ClusterParams = ClusterParams(), *, min_size: int = 20,
+                    min_fraction: float = 0.02) -> list[np.ndarray]:
+    """Multi-instance variant: every phase-1 cluster with >= max(min_size, min_fraction * n) points is
+    tightened on its own (phases 2-3); returned largest first."""
+    pts = np.asarray(points, np.float64)
+    if len(pts) <= params.min_samples:
+        return [np.arange(len(pts))] if len(pts) else []
+    eps1 = knn_scale(pts, params.knn_k, params.eps_quantile, sample=params.sample, seed=params.seed)
+    if eps1 <= 0:
+        return [np.arange(len(pts))]
+    labels = dbscan(pts, eps1, params.min_samples)
+    valid = labels[labels >= 0]
+    if len(valid) == 0:
+        return []
+    sizes = np.bincount(valid)
+    floor = max(min_size, min_fraction * len(pts))
+    out = [_tighten(pts, np.flatnonzero(labels == c), eps1, params, ClusterTrace())
+           for c in np.flatnonzero(sizes >= floor)]
+    return sorted(out, key=len, reverse=True)
+
+
+def single_hdbscan(points: np.ndarray, *, min_cluster_size: int = 20) -> np.ndarray:
+    """Ablation baseline: one sklearn HDBSCAN pass, the largest cluster. Memory: sklearn's KD-tree HDBSCAN,
+    O(n * min_samples); large inputs are best subsampled by the caller."""
+    from sklearn.cluster import HDBSCAN
+
+    pts = np.asarray(points, np.float64)
+    if len(pts) < max(2, min_cluster_size):
+        return np.arange(len(pts))
+    labels = HDBSCAN(min_cluster_size=min_cluster_size, copy=True).fit(pts).labels_
+    return _largest(labels)

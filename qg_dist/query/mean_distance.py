@@ -1,0 +1,103 @@
+"""Mean distance from query points to a growing point set, with a bounded-error voxel estimator.
+
+Temporal fusion needs d(p) = mean_{q in F} ||p - q|| for every candidate p; exactly that is O(|P| |F|).
+``VoxelSummary`` keeps F as counts on a voxel grid of edge ``s`` and estimates
+
+    d_est(p) = sum_j n_j ||p - v_j|| / |F|          (v_j: centre of voxel j, n_j: points of F in it)
+
+By the triangle inequality each term differs from the exact ||p - q|| by at most ||q - v(q)||, so
+
+    |d_est(p) - d(p)| <= B = sum_q ||q - v(q)|| / |F| <= s * sqrt(3) / 2        for every p.
+
+B is tracked exactly as points arrive and is returned with every estimate. The grid starts at
+``extent / resolution`` and doubles its edge whenever more than ``max_voxels`` voxels are occupied (the bound
+then grows by the distance each voxel's centre moved, still exact). Cost per estimate: O(|P| * voxels),
+memory O(voxels), independent of |F|.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(parallel=True, cache=True)
+def _weighted_mean_dist(p, centres, weights):  # p [m,3], centres [k,3], weights [k] (sum 1) -> [m]
+    m, k = p.shape[0], centres.shape[0]
+    out = np.empty(m)
+    for i in nb.prange(m):
+        s = 0.0
+        for j in range(k):
+            dx = p[i, 0] - centres[j, 0]
+            dy = p[i, 1] - centres[j, 1]
+            dz = p[i, 2] - centres[j, 2]
+            s += weights[j] * np.sqrt(dx * dx + dy * dy + dz * dz)
+        out[i] = s
+    return out
+
+
+def exact_mean_distance(p: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Reference: mean_{q in f} ||p_i - q|| for each row of p. O(|p| |f|) time, O(1) extra memory."""
+    f = np.ascontiguousarray(f, np.float64)
+    return _weighted_mean_dist(np.ascontiguousarray(p, np.float64), f, np.full(len(f), 1.0 / max(len(f), 1)))
+
+
+class VoxelSummary:
+    """Voxel-count summary of a point set for bounded-error mean distances (see module docstring)."""
+
+    def __init__(self, cell: float, *, max_voxels: int = 4096):
+        if not cell > 0:
+            raise ValueError(f"voxel edge must be > 0, got {cell}")
+        self.cell = float(cell)
+        self.max_voxels = int(max_voxels)
+        self.keys = np.empty((0, 3), np.int64)  # [k, 3] integer voxel coordinates
+        self.counts = np.empty(0, np.float64)  # [k]
+        self.err_sum = 0.0  # sum over points of ||q - v(q)||
+        self.n = 0
+
+    @classmethod
+    def for_points(cls, pts: np.ndarray, *, resolution: int = 64, max_voxels: int = 4096) -> "VoxelSummary":
+        ext = float(np.max(np.ptp(pts, axis=0))) if len(pts) else 1.0
+        return cls(max(ext, 1e-6) / resolution, max_voxels=max_voxels)
+
+    def centres(self) -> np.ndarray:
+        return (self.keys + 0.5) * self.cell
+
+    @property
+    def bound(self) -> float:
+        """B: the largest possible |estimate - exact| for any query point."""
+        return self.err_sum / self.n if self.n else 0.0
+
+    def add(self, pts: np.ndarray) -> None:
+        pts = np.asarray(pts, np.float64)
+        if len(pts) == 0:
+            return
+        keys = np.floor(pts / self.cell).astype(np.int64)
+        self.err_sum += float(np.linalg.norm(pts - (keys + 0.5) * self.cell, axis=1).sum())
+        self._merge(keys, np.ones(len(pts)))
+        self.n += len(pts)
+        while len(self.keys) > self.max_voxels:
+            self._coarsen()
+
+    def _merge(self, keys: np.ndarray, counts: np.ndarray) -> None:
+        allk = np.concatenate([self.keys, keys])
+        allc = np.concatenate([self.counts, counts])
+        uniq, inv = np.unique(allk, axis=0, return_inverse=True)
+        self.keys = uniq
+        self.counts = np.bincount(inv.ravel(), weights=allc, minlength=len(uniq))
+
+    def _coarsen(self) -> None:
+        old_centres = self.centres()
+        self.cell *= 2.0
+        new_keys = np.floor(old_centres / self.cell).astype(np.int64)
+        moved = np.linalg.norm(old_centres - (new_keys + 0.5) * self.cell, axis=1)
+        self.err_sum += float((moved * self.counts).sum())  # triangle inequality again: still a bound
+        counts = self.counts
+        self.keys, self.counts = np.empty((0, 3), np.int64), np.empty(0, np.float64)
+        self._merge(new_keys, counts)
+
+    def estimate(self, p: np.ndarray) -> np.ndarray:
+        """d_est for each row of p [m, 3]; |d_est - exact| <= self.bound."""
+        if self.n == 0:
+            raise ValueError("mean distance to an empty set")
+        return _weighted_mean_dist(np.ascontiguousarray(p, np.float64), self.centres(), self.counts / self.n)

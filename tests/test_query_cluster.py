@@ -1,0 +1,70 @@
+"""Grid DBSCAN against scikit-learn, and the multi-stage clustering on scenes with known answers."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from sklearn.cluster import DBSCAN
+
+from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, single_hdbscan
+from qg_dist.query.dbscan import dbscan
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), eps=st.floats(0.05, 1.5), ms=st.integers(1, 15))
+def test_grid_dbscan_equals_sklearn(seed, eps, ms):
+    rng = np.random.default_rng(seed)
+    pts = np.concatenate([rng.normal(c, 0.3, (rng.integers(5, 200), 3)) for c in rng.uniform(-4, 4, (4, 3))]
+                         + [rng.uniform(-6, 6, (50, 3))])
+    ours = dbscan(pts, eps, ms)
+    ref = DBSCAN(eps=eps, min_samples=ms).fit(pts)
+    core = np.zeros(len(pts), bool)
+    core[ref.core_sample_indices_] = True
+    # identical partition of core points (labels up to renaming), identical noise set
+    pairs = set(zip(ours[core].tolist(), ref.labels_[core].tolist()))
+    assert len(pairs) == len(set(ours[core].tolist())) == len(set(ref.labels_[core].tolist()))
+    np.testing.assert_array_equal(ours == -1, ref.labels_ == -1)
+    # a border point belongs to a cluster that one of its core neighbours is in
+    for i in np.flatnonzero(~core & (ours >= 0)):
+        near = np.flatnonzero(core & (np.linalg.norm(pts - pts[i], axis=1) <= eps))
+        assert ours[i] in set(ours[near].tolist())
+
+
+def _object_with_clutter(rng):
+    obj = rng.uniform([0, 0, 0], [4, 2, 1.5], (3000, 3))  # a car-sized box
+    road = np.c_[rng.uniform(-3, 7, (1500, 2)), rng.normal(-0.2, 0.02, 1500)]  # attached ground patch
+    far = rng.normal([30, 30, 5], 1.0, (800, 3))  # another object hit by a bad mask
+    floaters = rng.uniform(-40, 40, (200, 3))
+    pts = np.concatenate([obj, road, far, floaters])
+    truth = np.zeros(len(pts), bool)
+    truth[:3000] = True
+    return pts, truth
+
+
+def test_multi_stage_recovers_the_object():
+    rng = np.random.default_rng(0)
+    pts, truth = _object_with_clutter(rng)
+    idx, trace = multi_stage(pts, ClusterParams())
+    got = np.zeros(len(pts), bool)
+    got[idx] = True
+    iou = (got & truth).sum() / (got | truth).sum()
+    assert iou > 0.8, (iou, trace)
+    assert len(trace.sizes) == 3 and trace.sizes[0] >= trace.sizes[1] >= trace.sizes[2]
+
+
+def test_multi_instance_returns_each_blob():
+    rng = np.random.default_rng(1)
+    blobs = [rng.normal(c, 0.5, (n, 3)) for c, n in (((0, 0, 0), 900), ((20, 0, 0), 600), ((0, 20, 0), 300))]
+    pts = np.concatenate(blobs + [rng.uniform(-30, 30, (100, 3))])
+    found = multi_stage_all(pts)
+    assert len(found) == 3
+    assert [len(f) for f in found] == sorted([len(f) for f in found], reverse=True)
+    assert found[0].max() < 900 and 900 <= found[1].min() and found[1].max() < 1500
+
+
+def test_hdbscan_baseline_and_degenerate_inputs():
+    rng = np.random.default_rng(2)
+    pts = np.concatenate([rng.normal(0, 0.3, (400, 3)), rng.normal(10, 0.3, (100, 3))])
+    assert set(single_hdbscan(pts).tolist()) <= set(range(400))
+    assert multi_stage(np.zeros((3, 3)))[0].tolist() == [0, 1, 2]
+    assert multi_stage(np.zeros((50, 3)))[0].size == 50  # all identical: kNN scale 0, keep all
+    assert dbscan(np.empty((0, 3)), 1.0, 3).size == 0

@@ -1,0 +1,84 @@
+"""Temporal fusion and its mean-distance estimator, against the exact O(|P||F|) computation."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from qg_dist.query.fusion import fuse_views
+from qg_dist.query.mean_distance import VoxelSummary, exact_mean_distance
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 3000), m=st.integers(1, 200),
+       max_voxels=st.sampled_from([8, 64, 4096]), spread=st.floats(0.01, 100.0))
+def test_estimate_within_its_bound_of_the_exact_mean(seed, n, m, max_voxels, spread):
+    rng = np.random.default_rng(seed)
+    f = rng.normal(0, spread, (n, 3)) + rng.choice([0.0, 5 * spread], (n, 1))
+    p = rng.normal(0, 2 * spread, (m, 3))
+    s = VoxelSummary.for_points(f[: max(1, n // 3)], max_voxels=max_voxels)
+    s.add(f[: n // 3])
+    s.add(f[n // 3:])  # two batches: the incremental path
+    assert len(s.keys) <= max_voxels
+    exact = exact_mean_distance(p, f)
+    err = np.abs(s.estimate(p) - exact)
+    assert err.max() <= s.bound * (1 + 1e-9) + 1e-12
+    assert s.bound <= s.cell * np.sqrt(3) / 2 * (1 + 1e-9) or max_voxels < 4096  # coarsening adds moves
+
+
+def test_estimator_is_close_in_practice():
+    rng = np.random.default_rng(1)
+    f = rng.uniform(0, 4, (20000, 3))
+    p = rng.uniform(-2, 6, (500, 3))
+    s = VoxelSummary.for_points(f)
+    s.add(f)
+    exact = exact_mean_distance(p, f)
+    assert np.abs(s.estimate(p) - exact).max() / np.median(exact) < 0.01
+
+
+def test_exact_reference_matches_numpy():
+    rng = np.random.default_rng(2)
+    p, f = rng.normal(size=(7, 3)), rng.normal(size=(11, 3))
+    ref = np.linalg.norm(p[:, None] - f[None], axis=2).mean(1)
+    np.testing.assert_allclose(exact_mean_distance(p, f), ref, rtol=1e-12)
+
+
+def _view(rng, ids_obj, pos, outliers):
+    keep = rng.random(len(ids_obj)) < 0.6
+    out_ids = rng.choice(np.arange(10_000, 20_000), outliers, replace=False)
+    out_pos = rng.uniform(-50, 50, (outliers, 3))
+    return np.concatenate([ids_obj[keep], out_ids]), np.concatenate([pos[keep], out_pos])
+
+
+def test_fusion_rejects_far_outliers_keeps_the_object():
+    rng = np.random.default_rng(3)
+    ids = np.arange(1000)
+    pos = rng.normal(0, 1, (1000, 3))
+    views = [(ids[:400], pos[:400])] + [_view(rng, ids, pos, 30) for _ in range(8)]
+    res = fuse_views(views, eta=1.5, reject_cap=0.5)
+    assert np.all(np.diff(res.ids) > 0)
+    inlier = np.isin(res.ids, ids)
+    assert inlier.sum() >= 950 and (~inlier).sum() <= 5
+    np.testing.assert_array_equal(res.positions[inlier], pos[res.ids[inlier]])
+
+
+def test_fusion_never_rejects_more_than_the_cap():
+    rng = np.random.default_rng(4)
+    p0 = (np.arange(100), rng.normal(0, 0.1, (100, 3)))
+    far = (np.arange(100, 200), rng.normal(100, 0.1, (100, 3)))
+    # all of `far` is equally distant: eta*median keeps all; make them spread so the threshold bites
+    far_spread = (np.arange(100, 200), np.linspace(10, 1000, 100)[:, None] * np.ones(3))
+    for cap in (0.0, 0.3, 0.9):
+        res = fuse_views([p0, far_spread], eta=0.5, reject_cap=cap)
+        assert res.kept_per_view[1] >= int(np.ceil((1 - cap) * 100))
+    res = fuse_views([p0, far], eta=1.5, reject_cap=0.5)
+    assert res.kept_per_view == [100, 100]
+
+
+def test_fusion_skips_empty_views_and_dedups():
+    a = (np.array([1, 2, 3]), np.zeros((3, 3)))
+    res = fuse_views([(np.empty(0, np.int64), np.empty((0, 3))), a, a])
+    assert res.ids.tolist() == [1, 2, 3] and res.candidates_per_view == [0, 3, 3]
+    assert fuse_views([]).ids.size == 0
+    with pytest.raises(ValueError):
+        fuse_views([a], reject_cap=2.0)
