@@ -53,10 +53,53 @@ class SynthConfig:
 
 
 @dataclass
+class QueryConfig:
+    """Retrieval: lifting, temporal fusion, clustering, completion (qg query / qg batch)."""
+
+    holdout_every: int = _f(8, "cameras with index % holdout_every == 0 are held out for evaluation (0: none)")
+    views: int = _f(0, "query views used (evenly spaced among the non-held-out cameras); 0 = all of them")
+    purity: float = _f(0.5, "drop candidates winning less than this share of their pixels inside the masks (0: off)")
+    fusion: bool = _f(True, "temporal fusion across views (false: union of the lifted sets)")
+    eta: float = _f(1.5, "fusion threshold tau_t = eta * median mean-distance of the view's candidates")
+    reject_cap: float = _f(0.5, "fusion never rejects more than this share of a view's candidates")
+    max_voxels: int = _f(4096, "voxels of the mean-distance estimator (error bound shrinks as it grows)")
+    cluster: str = _f("multi-stage", "multi-stage (the method), hdbscan (single-pass ablation) or none")
+    knn_k: int = _f(8, "k of the k-NN distance that adapts the DBSCAN eps to the point density")
+    eps_quantile: float = _f(0.9, "phase 1: eps = this quantile of the k-NN distances")
+    min_samples: int = _f(8, "phase 1 and 2 DBSCAN min_samples")
+    split_factor: float = _f(0.5, "phase 2 splits C1 with eps = split_factor * eps1")
+    min_sub_fraction: float = _f(0.1, "phase 2 candidates hold at least this share of C1")
+    strict_quantile: float = _f(0.75, "phase 3: eps = this quantile of the k-NN distances inside C2")
+    strict_min_samples: int = _f(12, "phase 3 DBSCAN min_samples")
+    hdbscan_min_cluster_size: int = _f(20, "min_cluster_size of the HDBSCAN ablation")
+    completion: bool = _f(True, "add Gaussians inside the instance's closed voxel hull that no view argues against")
+    completion_resolution: int = _f(96, "voxels along the instance's longest side for the completion hull")
+    completion_dilate: int = _f(1, "voxels the hull is grown by (thin parts, second surface layers)")
+    multi_min_size: int = _f(30, "--multi: smallest phase-1 cluster returned as an instance (Gaussians)")
+    multi_min_fraction: float = _f(0.02, "--multi: smallest phase-1 cluster as a share of the fused set")
+
+
+@dataclass
+class SegmentConfig:
+    """2D segmenters and mask degradations."""
+
+    segmenter: str = _f("annotations", "annotations (ground truth of labelled scenes), masks (PNG folder) or grounded-sam")
+    mask_dilate: int = _f(0, "annotations: dilate every mask by this many pixels")
+    mask_erode: int = _f(0, "annotations: erode every mask by this many pixels")
+    mask_drop: float = _f(0.0, "annotations: probability of losing a view's mask")
+    mask_blobs: int = _f(0, "annotations: spurious blobs added per view")
+    mask_seed: int = _f(0, "annotations: seed of the degradations")
+    box_threshold: float = _f(0.3, "grounded-sam: Grounding DINO box score threshold")
+    text_threshold: float = _f(0.25, "grounded-sam: Grounding DINO text threshold")
+
+
+@dataclass
 class Config:
     render: RenderConfig = field(default_factory=RenderConfig)
     views: ViewsConfig = field(default_factory=ViewsConfig)
     synth: SynthConfig = field(default_factory=SynthConfig)
+    query: QueryConfig = field(default_factory=QueryConfig)
+    segment: SegmentConfig = field(default_factory=SegmentConfig)
 
 
 def _coerce(path: str, key: str, default: Any, value: Any) -> Any:

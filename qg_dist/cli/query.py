@@ -1,0 +1,105 @@
+"""``qg query SCENE TEXT`` and ``qg batch SCENE --queries FILE``: retrieve 3D instances by text."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from qg_dist.cli.common import add_config_arg, load_views, resolve_config
+from qg_dist.errors import QGInputError
+
+
+def add_query_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cameras", help="Inria cameras.json (default: cameras.json beside the scene, else generated)")
+    p.add_argument("--out", required=True, help="output folder: instances.parquet, <query>/instance_<rank>.ply, preview.png")
+    p.add_argument("--segmenter", choices=["annotations", "masks", "grounded-sam"])
+    p.add_argument("--labels", help="annotations: labels.npy (default: beside the scene)")
+    p.add_argument("--instances", help="annotations: instances.json (default: beside the scene)")
+    p.add_argument("--masks", help="masks: folder of <img_name>.png (or <query-slug>/<img_name>.png)")
+    p.add_argument("--models", help="grounded-sam: local model folder (or QG_MODELS_DIR)")
+    p.add_argument("--views", type=int, help="use N evenly spaced query views (default: all non-held-out)")
+    p.add_argument("--multi", action="store_true", help="return every matching instance ('car' -> every car)")
+    p.add_argument("--cluster", choices=["multi-stage", "hdbscan", "none"], help="clustering (ablation)")
+    p.add_argument("--no-fusion", action="store_true", help="skip temporal fusion (ablation)")
+    p.add_argument("--no-completion", action="store_true", help="skip recall completion (ablation)")
+    p.add_argument("--mask-dilate", type=int, metavar="PX")
+    p.add_argument("--mask-erode", type=int, metavar="PX")
+    p.add_argument("--mask-drop", type=float, metavar="P")
+    p.add_argument("--mask-blobs", type=int, metavar="N")
+    p.add_argument("--mask-seed", type=int, metavar="S")
+    p.add_argument("--backend", choices=["cpu", "torch", "reference"], help="rasterizer backend")
+    add_config_arg(p)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("query", help="retrieve the 3D instance(s) a text describes", description=__doc__)
+    p.add_argument("scene", help="scene file (.ply, compressed .ply, .splat, .spz)")
+    p.add_argument("text", help='what to find, e.g. "red car"')
+    add_query_args(p)
+    p.set_defaults(run=run_query_cmd)
+    b = sub.add_parser("batch", help="many queries on one scene, rendering each view once", description=__doc__)
+    b.add_argument("scene", help="scene file")
+    b.add_argument("--queries", required=True, help="text file, one query per line (blank lines and # comments skipped)")
+    add_query_args(b)
+    b.set_defaults(run=run_batch_cmd)
+
+
+def _session(args):
+    from qg_dist.query.session import QuerySession, default_beside, make_segmenter
+    from qg_dist.scene.io import load_scene
+
+    cfg = resolve_config(
+        args,
+        render={"backend": args.backend},
+        query={"views": args.views, "cluster": args.cluster, "fusion": False if args.no_fusion else None,
+               "completion": False if args.no_completion else None},
+        segment={"segmenter": args.segmenter, "mask_dilate": args.mask_dilate, "mask_erode": args.mask_erode,
+                 "mask_drop": args.mask_drop, "mask_blobs": args.mask_blobs, "mask_seed": args.mask_seed},
+    )
+    if args.views is not None and args.views < 1:
+        raise QGInputError(None, f"--views must be >= 1, got {args.views}")
+    scene = load_scene(args.scene)
+    cams_path = args.cameras or default_beside(args.scene, "cameras.json")
+    cams = load_views(cams_path, scene, cfg.views)
+    seg = make_segmenter(cfg, scene, labels_path=args.labels or default_beside(args.scene, "labels.npy"),
+                         instances_path=args.instances or default_beside(args.scene, "instances.json"),
+                         masks_dir=args.masks, models_dir=args.models)
+    return QuerySession(scene, cams, cfg, seg)
+
+
+def _run(args, queries: list[str]) -> int:
+    from qg_dist.query.session import summary_lines
+
+    t0 = time.perf_counter()
+    session = _session(args)
+    results, rows = session.run_batch(queries, args.out, multi=args.multi)
+    for line in summary_lines(results):
+        print(line)
+    found = sum(1 for r in results if r.instances)
+    print(f"{found}/{len(results)} queries found an instance; {len(rows)} row(s) in "
+          f"{Path(args.out) / 'instances.parquet'} ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def run_query_cmd(args) -> int:
+    if not args.text.strip():
+        raise QGInputError(None, "the query text is empty")
+    return _run(args, [args.text])
+
+
+def read_queries(path: str) -> list[str]:
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        raise QGInputError(path, "no such file") from None
+    except UnicodeDecodeError:
+        raise QGInputError(path, "not UTF-8 text") from None
+    queries = [q.strip() for q in lines if q.strip() and not q.lstrip().startswith("#")]
+    if not queries:
+        raise QGInputError(path, "no queries (one per line)")
+    return queries
+
+
+def run_batch_cmd(args) -> int:
+    return _run(args, read_queries(args.queries))

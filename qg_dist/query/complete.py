@@ -1,0 +1,65 @@
+"""Recall completion: Gaussians of the instance that never win a pixel.
+
+Raw max-weight lifting only finds Gaussians that win some mask pixel; second surface layers, thin parts,
+interiors and small splats never do. After clustering, the instance's centres are voxelised (``resolution``
+voxels along its longest side), the occupied voxels are grown by ``dilate`` voxels and their enclosed holes
+filled (a closed hull), and every scene Gaussian whose centre falls in the hull is added — unless the views
+argue against it: a Gaussian that won more pixels outside the masks than inside (e.g. the road under a car,
+a wall behind a lamp) is left out. Cost: one pass over the Gaussians inside the instance's box.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from qg_dist.query.lift import Votes
+
+
+def hull_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, resolution: int = 96, dilate: int = 1) -> np.ndarray:
+    """bool [m]: which of cand_pos [m, 3] fall inside the closed, dilated voxel hull of core_pos [n, 3]."""
+    if len(core_pos) == 0 or len(cand_pos) == 0:
+        return np.zeros(len(cand_pos), bool)
+    lo, hi = core_pos.min(axis=0), core_pos.max(axis=0)
+    cell = max(float((hi - lo).max()) / resolution, 1e-6)
+    pad = dilate + 1
+    origin = lo - pad * cell
+    shape = np.floor((hi - origin) / cell).astype(int) + pad + 1
+    grid = np.zeros(shape, bool)
+    k = np.floor((core_pos - origin) / cell).astype(int)
+    grid[k[:, 0], k[:, 1], k[:, 2]] = True
+    if dilate:
+        grid = ndimage.binary_dilation(grid, iterations=dilate)
+    grid = ndimage.binary_fill_holes(grid)
+    kc = np.floor((cand_pos - origin) / cell).astype(int)
+    inside = np.all((kc >= 0) & (kc < shape), axis=1)
+    out = np.zeros(len(cand_pos), bool)
+    out[inside] = grid[kc[inside, 0], kc[inside, 1], kc[inside, 2]]
+    return out
+
+
+def contradicted(ids: np.ndarray, votes: Votes) -> np.ndarray:
+    """bool [m]: Gaussians that won more pixels outside the masks than inside."""
+    pos = np.searchsorted(votes.ids, ids)
+    pos = np.minimum(pos, max(len(votes.ids) - 1, 0))
+    found = (len(votes.ids) > 0) & (votes.ids[pos] == ids) if len(votes.ids) else np.zeros(len(ids), bool)
+    out = np.zeros(len(ids), bool)
+    out[found] = votes.outside[pos[found]] > votes.inside[pos[found]]
+    return out
+
+
+def complete_instance(positions: np.ndarray, core_ids: np.ndarray, votes: Votes, *, resolution: int = 96,
+                      dilate: int = 1) -> np.ndarray:
+    """Sorted ids: core_ids plus the uncontradicted Gaussians inside their hull. positions: the scene's [N, 3]."""
+    core_ids = np.unique(core_ids)
+    if len(core_ids) == 0:
+        return core_ids
+    core_pos = positions[core_ids].astype(np.float64)
+    lo, hi = core_pos.min(axis=0), core_pos.max(axis=0)
+    margin = (dilate + 1) * max(float((hi - lo).max()) / resolution, 1e-6)
+    box = np.all((positions >= lo - margin) & (positions <= hi + margin), axis=1)
+    cand = np.flatnonzero(box)
+    inside = hull_members(core_pos, positions[cand].astype(np.float64), resolution=resolution, dilate=dilate)
+    add = cand[inside]
+    add = add[~contradicted(add, votes)]
+    return np.union1d(core_ids, add)

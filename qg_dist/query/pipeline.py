@@ -1,0 +1,120 @@
+"""One query against rendered views: segment -> lift -> purity -> fuse -> cluster -> complete.
+
+Stateless: the scene positions, the rendered views and a segmenter go in, instances come out. Rendering is
+done once by the caller (qg_dist/query/views.py) and reused by every query of a batch.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from qg_dist.config import QueryConfig
+from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, single_hdbscan
+from qg_dist.query.complete import complete_instance
+from qg_dist.query.fusion import fuse_views
+from qg_dist.query.lift import Votes, merge_votes, view_votes
+from qg_dist.query.views import RenderedView
+from qg_dist.segment.base import SegView
+
+
+@dataclass
+class Instance3D:
+    rank: int
+    ids: np.ndarray  # [n] int64 sorted, input vertex order
+    score: float  # share of all mask pixels won by the instance's Gaussians
+
+    def centroid(self, positions: np.ndarray) -> np.ndarray:
+        return positions[self.ids].astype(np.float64).mean(axis=0)
+
+
+@dataclass
+class QueryResult:
+    query: str
+    instances: list[Instance3D]
+    views_used: int  # views whose mask was non-empty
+    masks: list[np.ndarray]  # [H, W] bool per query view (after degradation)
+    timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
+    stage_ids: dict[str, np.ndarray] = field(default_factory=dict)  # ids after each stage (for measurement)
+
+
+def cluster_params(q: QueryConfig) -> ClusterParams:
+    return ClusterParams(knn_k=q.knn_k, eps_quantile=q.eps_quantile, min_samples=q.min_samples,
+                         split_factor=q.split_factor, min_sub_fraction=q.min_sub_fraction,
+                         strict_quantile=q.strict_quantile, strict_min_samples=q.strict_min_samples)
+
+
+def _score(ids: np.ndarray, votes: Votes) -> float:
+    total = votes.inside.sum()
+    if total == 0:
+        return 0.0
+    return float(votes.inside[np.isin(votes.ids, ids)].sum() / total)
+
+
+def run_query(positions: np.ndarray, views: list[RenderedView], text: str, segmenter, cfg: QueryConfig, *,
+              multi: bool = False) -> QueryResult:
+    """positions: the scene's centres [N, 3] (row = input vertex id)."""
+    t = {}
+    t0 = time.perf_counter()
+    segs = segmenter.segment([SegView(v.name, v.rgb, v.camera, v.index) for v in views], text)
+    masks = [s.mask for s in segs]
+    t["segment"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    per_view = [view_votes(v.max_id, m) for v, m in zip(views, masks)]
+    with_mask = [vv for vv, m in zip(per_view, masks) if m.any()]
+    votes = merge_votes(with_mask)
+    lifted = [vv.ids[vv.inside > 0] for vv in with_mask]
+    raw = np.unique(np.concatenate(lifted)) if lifted else np.empty(0, np.int64)
+    stages = {"lift": raw}
+    if cfg.purity > 0 and len(raw):
+        share = votes.inside / np.maximum(votes.inside + votes.outside, 1)
+        pure = votes.ids[share >= cfg.purity]
+        lifted = [p[np.isin(p, pure, assume_unique=True)] for p in lifted]
+        stages["purity"] = np.unique(np.concatenate(lifted)) if lifted else raw[:0]
+    t["lift"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    if cfg.fusion:
+        fused = fuse_views([(p, positions[p]) for p in lifted], eta=cfg.eta, reject_cap=cfg.reject_cap,
+                           max_voxels=cfg.max_voxels).ids
+    else:
+        fused = np.unique(np.concatenate(lifted)) if lifted else raw[:0]
+    stages["fusion"] = fused
+    t["fusion"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    pts = positions[fused].astype(np.float64)
+    if len(fused) == 0:
+        groups = []
+    elif multi:
+        groups = multi_stage_all(pts, cluster_params(cfg), min_size=cfg.multi_min_size,
+                                 min_fraction=cfg.multi_min_fraction)
+    elif cfg.cluster == "multi-stage":
+        groups = [multi_stage(pts, cluster_params(cfg))[0]]
+    elif cfg.cluster == "hdbscan":
+        groups = [single_hdbscan(pts, min_cluster_size=cfg.hdbscan_min_cluster_size)]
+    elif cfg.cluster == "none":
+        groups = [np.arange(len(fused))]
+    else:
+        raise ValueError(f"unknown cluster method {cfg.cluster!r} (multi-stage, hdbscan, none)")
+    cores = [fused[g] for g in groups if len(g)]
+    if cores:
+        stages["cluster"] = np.unique(np.concatenate(cores))
+    t["cluster"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    if cfg.completion:
+        finals = [complete_instance(positions, c, votes, resolution=cfg.completion_resolution,
+                                    dilate=cfg.completion_dilate) for c in cores]
+        if finals:
+            stages["completion"] = np.unique(np.concatenate(finals))
+    else:
+        finals = [np.unique(c) for c in cores]
+    t["completion"] = time.perf_counter() - t0
+
+    scored = sorted(((_score(f, votes), f) for f in finals), key=lambda sf: (-sf[0], -len(sf[1])))
+    inst = [Instance3D(r, f, s) for r, (s, f) in enumerate(scored)]
+    return QueryResult(text, inst, len(with_mask), masks, t, stages)

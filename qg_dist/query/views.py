@@ -1,0 +1,46 @@
+"""Query views: which cameras are used, and their renders (image + max-weight map), made once per batch."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm import tqdm
+
+from qg_dist.cameras.model import Camera
+
+
+@dataclass
+class RenderedView:
+    index: int  # position in the full camera list
+    camera: Camera
+    rgb: np.ndarray  # [H, W, 3] float32
+    max_id: np.ndarray  # [H, W] int64 (input vertex order, -1 none)
+    max_weight: np.ndarray  # [H, W] float32
+
+    @property
+    def name(self) -> str:
+        return self.camera.name
+
+
+def is_held_out(index: int, holdout_every: int) -> bool:
+    return holdout_every > 0 and index % holdout_every == 0
+
+
+def query_view_indices(n_cameras: int, *, holdout_every: int = 8, limit: int = 0) -> list[int]:
+    """Indices of the query views: all cameras but the held-out ones, thinned evenly to ``limit`` if > 0."""
+    idx = [i for i in range(n_cameras) if not is_held_out(i, holdout_every)]
+    if limit and limit < len(idx):
+        idx = [idx[int(k)] for k in np.linspace(0, len(idx) - 1, limit).round().astype(int)]
+    return idx
+
+
+def render_views(scene, cams: list[Camera], indices: list[int], *, backend: str = "cpu",
+                 progress: bool = True) -> list[RenderedView]:
+    from qg_dist.render.api import render
+
+    out = []
+    for i in tqdm(indices, desc="render views", unit="view", disable=not progress):
+        r = render(scene, cams[i], backend=backend)
+        out.append(RenderedView(i, cams[i], r.rgb, r.max_id, r.max_weight))
+    return out

@@ -1,0 +1,84 @@
+"""Lifting, votes, degradations, slugs, completion: the small pieces of the query pipeline."""
+
+import numpy as np
+import pytest
+
+from qg_dist.query.complete import complete_instance, contradicted, hull_members
+from qg_dist.query.lift import Votes, lift_mask, merge_votes, view_votes
+from qg_dist.query.views import query_view_indices
+from qg_dist.segment.degrade import Degradation
+from qg_dist.util.slug import slugify
+
+
+def test_lift_mask_is_algorithm_1():
+    max_id = np.array([[3, 3, -1], [7, 2, 2]])
+    mask = np.array([[True, False, True], [True, True, False]])
+    assert lift_mask(max_id, mask).tolist() == [2, 3, 7]  # -1 (no Gaussian) never votes
+    with pytest.raises(ValueError):
+        lift_mask(max_id, mask[:1])
+
+
+def test_votes_count_inside_and_outside_and_merge():
+    max_id = np.array([[3, 3, -1], [7, 2, 2]])
+    mask = np.array([[True, False, True], [True, True, False]])
+    v = view_votes(max_id, mask)
+    assert v.ids.tolist() == [2, 3, 7] and v.inside.tolist() == [1, 1, 1] and v.outside.tolist() == [1, 1, 0]
+    m = merge_votes([v, view_votes(max_id, np.ones_like(mask))])
+    assert m.ids.tolist() == [2, 3, 7] and m.inside.tolist() == [3, 3, 2] and m.outside.tolist() == [1, 1, 0]
+    assert merge_votes([]).ids.size == 0
+
+
+def test_query_views_skip_held_out_and_thin_evenly():
+    assert query_view_indices(17) == [i for i in range(17) if i % 8]
+    assert query_view_indices(10, holdout_every=0) == list(range(10))
+    sub = query_view_indices(48, limit=6)
+    assert len(sub) == 6 and all(i % 8 for i in sub) and sub[0] == 1 and sub[-1] == 47
+
+
+def test_degradations_are_seeded_and_do_what_they_say():
+    mask = np.zeros((64, 64), bool)
+    mask[20:40, 20:40] = True
+    assert Degradation().apply(mask, 0, "x") is mask
+    dil = Degradation(dilate=2).apply(mask, 0, "x")
+    assert dil.sum() == 24 * 24 and dil[mask].all()
+    assert Degradation(erode=2).apply(mask, 0, "x").sum() == 16 * 16
+    drops = [Degradation(drop=0.5, seed=1).apply(mask, i, "x").any() for i in range(200)]
+    assert 60 < sum(drops) < 140
+    b1 = Degradation(blobs=3, seed=4).apply(mask, 5, "q")
+    assert (b1 & ~mask).any() and np.array_equal(b1, Degradation(blobs=3, seed=4).apply(mask, 5, "q"))
+    assert not np.array_equal(b1, Degradation(blobs=3, seed=5).apply(mask, 5, "q"))
+
+
+@pytest.mark.parametrize("text", ["red car", "../../etc/passwd", "a/b\\c", "東京タワー", "", " ", "." * 500,
+                                  "x" * 10_000, "café", "\x00nul", "CON"])
+def test_slugs_are_safe_and_distinct(text):
+    s = slugify(text)
+    assert s and "/" not in s and "\\" not in s and s not in (".", "..") and len(s) <= 80
+    assert all(c.isascii() and (c.isalnum() or c == "-") for c in s)
+    assert slugify(text + "!") != s or text.strip() == ""
+
+
+def test_completion_adds_hidden_gaussians_inside_the_hull_but_not_contradicted_ones():
+    rng = np.random.default_rng(0)
+    # a closed box surface (the Gaussians that won pixels) and interior Gaussians that never did
+    u = rng.uniform(0, 1, (4000, 2))
+    faces = []
+    for axis in range(3):
+        for side in (0.0, 1.0):
+            f = np.insert(u, axis, side, axis=1)
+            faces.append(f)
+    surface = np.concatenate(faces)
+    interior = rng.uniform(0.2, 0.8, (500, 3))
+    outside = rng.uniform(2.0, 3.0, (300, 3))
+    ground = np.c_[rng.uniform(0, 1, (200, 2)), np.full(200, -0.01)]  # just under the box, seen elsewhere
+    pos = np.concatenate([surface, interior, outside, ground])
+    core = np.arange(len(surface))
+    ground_ids = np.arange(len(pos) - 200, len(pos))
+    votes = Votes(ground_ids, np.zeros(200, np.int64), np.full(200, 5, np.int64))
+    got = complete_instance(pos, core, votes, resolution=32, dilate=1)
+    interior_ids = np.arange(len(surface), len(surface) + 500)
+    assert np.isin(interior_ids, got).all()
+    assert not np.isin(np.arange(len(surface) + 500, len(pos) - 200), got).any()
+    assert not np.isin(ground_ids, got).any()
+    assert contradicted(np.array([ground_ids[0], 0]), votes).tolist() == [True, False]
+    assert hull_members(np.empty((0, 3)), pos).sum() == 0
