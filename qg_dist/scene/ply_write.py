@@ -1,4 +1,8 @@
-"""Inria 3DGS PLY writing: whole scenes or streamed block by block with bounded memory, always atomic."""
+"""Inria 3DGS PLY writing: whole scenes or streamed block by block with bounded memory, always atomic.
+
+Memory: the caller's blocks plus one ~16 MiB record buffer, whatever the scene size. The output is
+binary little-endian float32, property order x y z [nx ny nz] f_dc_* f_rest_* opacity scale_* rot_* extra.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,19 @@ import numpy as np
 
 from qg_dist.scene.model import GaussianScene
 from qg_dist.util.atomic import atomic_path
+
+
+WRITE_CHUNK_BYTES = 16 << 20  # records are packed and written this many bytes at a time
+
+
+def _rows(scene: GaussianScene, lo: int, hi: int) -> GaussianScene:
+    """Rows lo:hi as views (no copy)."""
+    return GaussianScene(
+        positions=scene.positions[lo:hi], scales=scene.scales[lo:hi], quats=scene.quats[lo:hi],
+        opacity=scene.opacity[lo:hi], sh=scene.sh[lo:hi],
+        normals=None if scene.normals is None else scene.normals[lo:hi],
+        extra={k: v[lo:hi] for k, v in scene.extra.items()},
+    )
 
 
 def inria_property_names(sh_degree: int, with_normals: bool, extra: tuple[str, ...] = ()) -> list[str]:
@@ -28,10 +45,16 @@ def ply_header(n: int, names: list[str]) -> bytes:
     return ("\n".join(lines) + "\n").encode("ascii")
 
 
-def scene_to_records(scene: GaussianScene, names: list[str]) -> np.ndarray:
-    """Pack a scene into an [N] structured float32 array in PLY property order."""
+def scene_to_records(scene: GaussianScene, names: list[str], lo: int = 0, hi: int | None = None,
+                     out: np.ndarray | None = None) -> np.ndarray:
+    """Pack rows ``lo:hi`` of a scene into an [hi - lo] structured float32 array in PLY property order
+    (into ``out[:hi - lo]`` when given, to reuse one buffer)."""
+    hi = len(scene) if hi is None else hi
+    if lo or hi != len(scene):
+        scene = _rows(scene, lo, hi)
     n = len(scene)
-    rec = np.empty(n, dtype=np.dtype([(p, "<f4") for p in names]))
+    dtype = np.dtype([(p, "<f4") for p in names])
+    rec = np.empty(n, dtype=dtype) if out is None else out[:n]
     cols = {"x": scene.positions[:, 0], "y": scene.positions[:, 1], "z": scene.positions[:, 2]}
     if scene.normals is not None:
         cols.update(nx=scene.normals[:, 0], ny=scene.normals[:, 1], nz=scene.normals[:, 2])
@@ -77,6 +100,9 @@ class PlyWriter:
         self.written = 0
         self._ctx = None
         self._fh = None
+        self._dtype = np.dtype([(p, "<f4") for p in self.names])
+        self._rows = max(1, WRITE_CHUNK_BYTES // self._dtype.itemsize)
+        self._buf: np.ndarray | None = None
 
     def __enter__(self) -> "PlyWriter":
         self._ctx = atomic_path(self.path)
@@ -90,11 +116,18 @@ class PlyWriter:
             raise ValueError(f"block has SH degree {block.sh_degree}, writer expects {self.sh_degree}")
         if self.written + len(block) > self.n:
             raise ValueError(f"more than the declared {self.n} vertices written")
-        scene_to_records(block, self.names).tofile(self._fh)
-        self.written += len(block)
+        n = len(block)
+        if self._buf is None and n:
+            self._buf = np.empty(min(self._rows, max(n, self.n)), dtype=self._dtype)
+        for lo in range(0, n, self._rows):
+            hi = min(n, lo + self._rows)
+            rec = scene_to_records(block, self.names, lo, hi, out=self._buf)
+            self._fh.write(memoryview(rec.view(np.uint8)))
+        self.written += n
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         self._fh.close()
+        self._buf = None
         short = exc_type is None and self.written != self.n
         if short:
             exc_type, exc = ValueError, ValueError(
