@@ -4,7 +4,12 @@ The paper leaves the sub-steps loose; here they are exactly:
 
 - **kNN scale.** ``knn_scale(X, q)`` = the q-quantile of the distance from a point to its k-th nearest
   neighbour (k = ``knn_k``), over a seeded sample of at most ``sample`` points (KD-tree, O(n) memory).
-- **Phase 1.** DBSCAN(eps1 = knn_scale(F, eps_quantile), min_samples) on F; C1 = the largest cluster.
+- **Phase 1.** DBSCAN(eps1 = knn_scale(F, eps_quantile), min_samples) on F; C1 = the largest cluster — or,
+  given ``view_hits`` (per view, the indices of the points it lifted), the largest among the clusters seen
+  by at least ``view_quorum`` times as many views as the best-seen cluster. A spurious mask blob lands
+  somewhere else in every view, so the structure it hits is lifted by one or two views, however many
+  points it brings, while the object is lifted by most views (measured in BENCHMARKS.md against the
+  paper's plain "largest").
 - **Phase 2 (SelectTightest).** DBSCAN(eps2 = split_factor * eps1, min_samples) on C1. Sub-clusters holding
   at least ``min_sub_fraction`` of C1 are candidates; the one with the smallest mean pairwise distance is
   C2. With fewer than two candidates, C2 = C1 (nothing to split).
@@ -29,11 +34,12 @@ from qg_dist.query.dbscan import dbscan
 class ClusterParams:
     knn_k: int = 8
     eps_quantile: float = 0.9
-    min_samples: int = 8
+    min_samples: int = 9
     split_factor: float = 0.5
     min_sub_fraction: float = 0.1
-    strict_quantile: float = 0.75
-    strict_min_samples: int = 12
+    strict_quantile: float = 0.85
+    strict_min_samples: int = 9
+    view_quorum: float = 0.5
     sample: int = 20000
     seed: int = 0
 
@@ -67,12 +73,20 @@ def mean_pairwise_distance(points: np.ndarray, *, sample: int = 1500, seed: int 
     return float(d.sum() / (len(p) * (len(p) - 1)))
 
 
-def _largest(labels: np.ndarray) -> np.ndarray:
-    """Indices of the largest cluster (ties: lowest label); empty if all noise."""
-    valid = labels[labels >= 0]
-    if len(valid) == 0:
+def _largest(labels: np.ndarray, view_hits: list[np.ndarray] | None = None, quorum: float = 0.5) -> np.ndarray:
+    """Indices of the largest cluster (ties: lowest label); empty if all noise. With ``view_hits``, only
+    clusters lifted by >= quorum * (the most views any cluster has) views compete."""
+    ok = labels >= 0
+    if not ok.any():
         return np.empty(0, np.int64)
-    return np.flatnonzero(labels == np.bincount(valid).argmax())
+    sizes = np.bincount(labels[ok]).astype(np.float64)
+    if view_hits is not None:
+        seen = np.zeros(len(sizes), np.int64)
+        for hit in view_hits:
+            lab = labels[hit]
+            seen[np.unique(lab[lab >= 0])] += 1
+        sizes[seen < quorum * seen.max()] = -1.0
+    return np.flatnonzero(labels == sizes.argmax())
 
 
 def _tighten(points: np.ndarray, c1: np.ndarray, eps1: float, p: ClusterParams, trace: ClusterTrace) -> np.ndarray:
@@ -100,8 +114,10 @@ def _tighten(points: np.ndarray, c1: np.ndarray, eps1: float, p: ClusterParams, 
     return c3
 
 
-def multi_stage(points: np.ndarray, params: ClusterParams = ClusterParams()) -> tuple[np.ndarray, ClusterTrace]:
-    """Indices into ``points`` [n, 3] of the retrieved instance, and the per-phase trace."""
+def multi_stage(points: np.ndarray, params: ClusterParams = ClusterParams(), *,
+                view_hits: list[np.ndarray] | None = None) -> tuple[np.ndarray, ClusterTrace]:
+    """Indices into ``points`` [n, 3] of the retrieved instance, and the per-phase trace.
+    ``view_hits``: per view, indices of the points it lifted (phase 1 then needs a view quorum)."""
     trace = ClusterTrace()
     pts = np.asarray(points, np.float64)
     if len(pts) <= params.min_samples:
@@ -110,7 +126,7 @@ def multi_stage(points: np.ndarray, params: ClusterParams = ClusterParams()) -> 
     if eps1 <= 0:
         return np.arange(len(pts)), trace
     trace.eps.append(eps1)
-    c1 = _largest(dbscan(pts, eps1, params.min_samples))
+    c1 = _largest(dbscan(pts, eps1, params.min_samples), view_hits, params.view_quorum)
     trace.sizes.append(len(c1))
     if len(c1) == 0:
         return c1, trace

@@ -38,6 +38,24 @@ def hull_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, resolution: int 
     return out
 
 
+def convex_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, margin: float = 0.0) -> np.ndarray:
+    """bool [m]: which of cand_pos fall inside the convex hull of core_pos grown by ``margin`` (a lifted
+    shell seen from one side is open; its convex hull still closes it)."""
+    from scipy.spatial import ConvexHull, Delaunay, QhullError
+
+    if len(core_pos) < 5 or len(cand_pos) == 0:
+        return hull_members(core_pos, cand_pos, resolution=8, dilate=1)
+    centre = core_pos.mean(axis=0)
+    try:
+        verts = core_pos[ConvexHull(core_pos).vertices]
+        if margin > 0:  # push hull vertices outwards from the centre by `margin`
+            d = verts - centre
+            verts = verts + margin * d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+        return Delaunay(verts).find_simplex(cand_pos) >= 0
+    except QhullError:  # flat or degenerate: fall back to the voxel hull
+        return hull_members(core_pos, cand_pos, resolution=32, dilate=1)
+
+
 def contradicted(ids: np.ndarray, votes: Votes) -> np.ndarray:
     """bool [m]: Gaussians that won more pixels outside the masks than inside."""
     pos = np.searchsorted(votes.ids, ids)
@@ -49,7 +67,7 @@ def contradicted(ids: np.ndarray, votes: Votes) -> np.ndarray:
 
 
 def complete_instance(positions: np.ndarray, core_ids: np.ndarray, votes: Votes, *, resolution: int = 96,
-                      dilate: int = 1) -> np.ndarray:
+                      dilate: int = 1, hull: str = "voxel") -> np.ndarray:
     """Sorted ids: core_ids plus the uncontradicted Gaussians inside their hull. positions: the scene's [N, 3]."""
     core_ids = np.unique(core_ids)
     if len(core_ids) == 0:
@@ -59,7 +77,13 @@ def complete_instance(positions: np.ndarray, core_ids: np.ndarray, votes: Votes,
     margin = (dilate + 1) * max(float((hi - lo).max()) / resolution, 1e-6)
     box = np.all((positions >= lo - margin) & (positions <= hi + margin), axis=1)
     cand = np.flatnonzero(box)
-    inside = hull_members(core_pos, positions[cand].astype(np.float64), resolution=resolution, dilate=dilate)
+    cand_pos = positions[cand].astype(np.float64)
+    if hull == "convex":
+        inside = convex_members(core_pos, cand_pos, margin=margin)
+    elif hull == "voxel":
+        inside = hull_members(core_pos, cand_pos, resolution=resolution, dilate=dilate)
+    else:
+        raise ValueError(f"unknown hull {hull!r} (voxel, convex)")
     add = cand[inside]
     add = add[~contradicted(add, votes)]
     return np.union1d(core_ids, add)

@@ -43,7 +43,8 @@ class QueryResult:
 def cluster_params(q: QueryConfig) -> ClusterParams:
     return ClusterParams(knn_k=q.knn_k, eps_quantile=q.eps_quantile, min_samples=q.min_samples,
                          split_factor=q.split_factor, min_sub_fraction=q.min_sub_fraction,
-                         strict_quantile=q.strict_quantile, strict_min_samples=q.strict_min_samples)
+                         strict_quantile=q.strict_quantile, strict_min_samples=q.strict_min_samples,
+                         view_quorum=q.view_quorum)
 
 
 def _score(ids: np.ndarray, votes: Votes) -> float:
@@ -93,7 +94,12 @@ def run_query(positions: np.ndarray, views: list[RenderedView], text: str, segme
         groups = multi_stage_all(pts, cluster_params(cfg), min_size=cfg.multi_min_size,
                                  min_fraction=cfg.multi_min_fraction)
     elif cfg.cluster == "multi-stage":
-        groups = [multi_stage(pts, cluster_params(cfg))[0]]
+        hits = None
+        if cfg.phase1_select == "views":
+            hits = [np.searchsorted(fused, p[np.isin(p, fused)]) for p in lifted]
+        elif cfg.phase1_select != "size":
+            raise ValueError(f"unknown phase1_select {cfg.phase1_select!r} (views, size)")
+        groups = [multi_stage(pts, cluster_params(cfg), view_hits=hits)[0]]
     elif cfg.cluster == "hdbscan":
         groups = [single_hdbscan(pts, min_cluster_size=cfg.hdbscan_min_cluster_size)]
     elif cfg.cluster == "none":
@@ -108,7 +114,7 @@ def run_query(positions: np.ndarray, views: list[RenderedView], text: str, segme
     t0 = time.perf_counter()
     if cfg.completion:
         finals = [complete_instance(positions, c, votes, resolution=cfg.completion_resolution,
-                                    dilate=cfg.completion_dilate) for c in cores]
+                                    dilate=cfg.completion_dilate, hull=cfg.completion_hull) for c in cores]
         if finals:
             stages["completion"] = np.unique(np.concatenate(finals))
     else:

@@ -17,6 +17,7 @@ from qg_dist.query.outputs import result_rows, write_query_outputs, write_table
 from qg_dist.query.pipeline import QueryResult, run_query
 from qg_dist.query.views import RenderedView, query_view_indices, render_views
 from qg_dist.scene.model import GaussianScene
+from qg_dist.segment.base import SegView
 from qg_dist.util.atomic import atomic_write_text
 
 
@@ -80,6 +81,9 @@ class QuerySession:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         self.render(progress)
+        prepare = getattr(self.segmenter, "prepare", None)
+        if prepare is not None:  # e.g. annotations: one label render per view for every query of the batch
+            prepare([SegView(v.name, v.rgb, v.camera, v.index) for v in self.views], queries)
         results, rows = [], []
         for text in tqdm(queries, desc="queries", unit="query", disable=not progress or len(queries) < 2):
             res = self.query(text, multi=multi)

@@ -47,15 +47,35 @@ class AnnotationSegmenter:
             raise ValueError(f"{len(labels)} labels for {len(scene)} Gaussians")
         self.scene, self.labels, self.instances = scene, np.asarray(labels), list(instances)
         self.degradation, self.backend = degradation, backend
-        self._cache: dict[tuple[str, tuple[int, ...]], np.ndarray] = {}
+        self._cache: dict[tuple[str, tuple[int, ...]], tuple[np.ndarray, tuple[int, int]]] = {}  # packed bits
+
+    def prepare(self, views: Sequence[SegView], texts: Sequence[str], *, channels_per_pass: int = 32) -> None:
+        """Label-render every view once for all the queries of a batch: one blended 0/1 feature channel per
+        distinct matched set, ``channels_per_pass`` channels per render. Masks are cached bit-packed."""
+        from qg_dist.render.api import render_partial
+
+        sets = sorted({ids for t in texts if (ids := tuple(sorted(match_instances(self.instances, t))))})
+        for start in range(0, len(sets), channels_per_pass):
+            chunk = sets[start:start + channels_per_pass]
+            feats = np.zeros((len(self.scene), len(chunk)), np.float32)
+            for c, ids in enumerate(chunk):
+                feats[np.isin(self.labels, np.asarray(ids, np.int32)), c] = 1.0
+            for v in views:
+                part = render_partial(self.scene, v.camera, backend=self.backend, features=feats)
+                alpha = 1.0 - part.transmittance
+                for c, ids in enumerate(chunk):
+                    m = coverage_mask(part.feature[..., c], alpha)
+                    self._cache[(v.name, ids)] = (np.packbits(m), m.shape)
 
     def clean_mask(self, view: SegView, ids: tuple[int, ...]) -> np.ndarray:
         key = (view.name, ids)
         if key not in self._cache:
             member = np.isin(self.labels, np.asarray(ids, np.int32))
             w, alpha = set_weight(self.scene, view.camera, member, backend=self.backend)
-            self._cache[key] = coverage_mask(w, alpha)
-        return self._cache[key]
+            m = coverage_mask(w, alpha)
+            self._cache[key] = (np.packbits(m), m.shape)
+        bits, shape = self._cache[key]
+        return np.unpackbits(bits, count=shape[0] * shape[1]).reshape(shape).astype(bool)
 
     def segment(self, views: Sequence[SegView], text: str) -> list[SegResult]:
         ids = tuple(sorted(match_instances(self.instances, text)))

@@ -1,0 +1,180 @@
+"""Camera views generated from scene bounds: orbits, oblique aerial grids and street-level walks.
+
+Generic: they need only an axis-aligned box (any scene, real or synthetic) and the world ``up`` direction
+(z-up by default; many real captures are -y up). Heights and distances are measured along ``up`` inside a
+frame (e1, e2, up) built from it, so a box in any orientation works.
+
+All functions return ``Camera`` objects (OpenCV axes, world-to-camera, ``Camera.look_at``) named
+``{name_prefix}_{k:04d}`` in generation order, with ``id`` = k. They are deterministic: same arguments, same
+cameras.
+
+Cost: O(number of cameras); no scene access.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from qg_dist.cameras.model import Camera
+
+__all__ = ["orbit_cameras", "aerial_grid_cameras", "street_cameras", "up_frame"]
+
+
+def up_frame(up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """[3, 3] rows e1, e2, up: an orthonormal right-handed frame whose third axis is ``up``.
+    For z-up this is the identity."""
+    u = np.asarray(up, np.float64)
+    n = np.linalg.norm(u)
+    if not n > 0:
+        raise ValueError("up must be a non-zero vector")
+    u = u / n
+    ref = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = ref - (ref @ u) * u
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u, e1)
+    return np.stack([e1, e2, u])
+
+
+def _local_box(bounds_min, bounds_max, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.asarray(bounds_min, np.float64), np.asarray(bounds_max, np.float64)
+    if lo.shape != (3,) or hi.shape != (3,) or not np.all(hi >= lo):
+        raise ValueError("bounds must be two 3-vectors with bounds_max >= bounds_min")
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    loc = corners @ F.T
+    return loc.min(axis=0), loc.max(axis=0)
+
+
+def _check(width: int, height: int, fov_x_deg: float) -> None:
+    if int(width) <= 0 or int(height) <= 0:
+        raise ValueError("width and height must be positive")
+    if not 1.0 <= fov_x_deg <= 170.0:
+        raise ValueError("fov_x_deg must be in [1, 170]")
+
+
+def orbit_cameras(bounds_min, bounds_max, n: int, *, width: int, height: int, fov_x_deg: float = 60.0,
+                  elevation_deg: float = 30.0, distance: float | None = None, start_azimuth_deg: float = 0.0,
+                  up=(0.0, 0.0, 1.0), name_prefix: str = "orbit", first_id: int = 0) -> list[Camera]:
+    """``n`` cameras on a circle around the box centre, all looking at it.
+
+    distance: from the centre; default fits the box's bounding sphere in the narrower field of view
+    (with 10% margin). elevation_deg: angle above the plane normal to ``up``.
+    """
+    _check(width, height, fov_x_deg)
+    if n < 0:
+        raise ValueError("n must be >= 0")
+    F = up_frame(up)
+    lo, hi = _local_box(bounds_min, bounds_max, F)
+    c_loc = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    if distance is None:
+        tan_x = math.tan(math.radians(fov_x_deg) / 2)
+        half_min = math.atan(tan_x * min(1.0, height / width))
+        distance = 1.1 * max(radius, 1e-6) / math.sin(half_min)
+    el = math.radians(elevation_deg)
+    cams = []
+    for k in range(n):
+        az = math.radians(start_azimuth_deg) + 2 * math.pi * k / max(n, 1)
+        off = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)]) * distance
+        eye = (c_loc + off) @ F
+        cams.append(Camera.look_at(f"{name_prefix}_{k:04d}", eye, c_loc @ F, width=width, height=height,
+                                   fov_x_deg=fov_x_deg, up=F[2], id=first_id + k))
+    return cams
+
+
+def aerial_grid_cameras(bounds_min, bounds_max, *, nx: int, ny: int, width: int, height: int,
+                        altitude: float, pitch_deg: float = 45.0, headings: int = 4,
+                        heading_offset_deg: float = 45.0, fov_x_deg: float = 60.0, up=(0.0, 0.0, 1.0),
+                        name_prefix: str = "aerial", first_id: int = 0) -> list[Camera]:
+    """Oblique aerial views: each of the nx x ny cell centres of the box footprint (on its lowest plane
+    along ``up``) is looked at from ``headings`` directions, by a camera ``altitude`` above that plane,
+    pitched ``pitch_deg`` below the horizon (90 = straight down). nx * ny * headings cameras, ordered by
+    cell (row-major, x fastest) then heading.
+    """
+    _check(width, height, fov_x_deg)
+    if nx < 1 or ny < 1 or headings < 1:
+        raise ValueError("nx, ny and headings must be >= 1")
+    if not 5.0 <= pitch_deg <= 90.0:
+        raise ValueError("pitch_deg must be in [5, 90]")
+    F = up_frame(up)
+    lo, hi = _local_box(bounds_min, bounds_max, F)
+    back = altitude / math.tan(math.radians(pitch_deg)) if pitch_deg < 90.0 else 0.0
+    cams = []
+    k = 0
+    for j in range(ny):
+        for i in range(nx):
+            tgt = np.array([lo[0] + (i + 0.5) * (hi[0] - lo[0]) / nx, lo[1] + (j + 0.5) * (hi[1] - lo[1]) / ny,
+                            lo[2]])
+            for h in range(headings):
+                a = math.radians(heading_offset_deg) + 2 * math.pi * h / headings
+                d = np.array([math.cos(a), math.sin(a), 0.0])  # viewing direction (horizontal part)
+                eye = tgt - back * d + np.array([0.0, 0.0, altitude])
+                look = tgt if back > 0 else tgt + 1e-3 * d
+                cams.append(Camera.look_at(f"{name_prefix}_{k:04d}", eye @ F, look @ F, width=width,
+                                           height=height, fov_x_deg=fov_x_deg, up=F[2], id=first_id + k))
+                k += 1
+    return cams
+
+
+def street_cameras(bounds_min, bounds_max, n: int | None = None, *, width: int, height: int,
+                   paths: list | None = None, spacing: float | None = None, eye_height: float = 1.7,
+                   look_down_deg: float = 5.0, side_deg: float = 0.0, fov_x_deg: float = 70.0,
+                   up=(0.0, 0.0, 1.0), name_prefix: str = "street", first_id: int = 0) -> list[Camera]:
+    """Eye-level views ``eye_height`` above the ground (the box's lowest plane along ``up``).
+
+    With ``paths`` (a list of polylines, each [P, 3] world points on the ground): walk each path every
+    ``spacing`` (default: path length / 4) and look forward and backward along it, turned ``side_deg``
+    towards alternating sides (0: straight along the path). Without paths: ``n`` cameras on a ring at 80% of
+    the box's footprint half-size, looking at the centre (a generic fallback for real scenes).
+    """
+    _check(width, height, fov_x_deg)
+    F = up_frame(up)
+    lo, hi = _local_box(bounds_min, bounds_max, F)
+    dip = math.tan(math.radians(look_down_deg))
+    cams: list[Camera] = []
+
+    def add(eye_loc, dir_loc):
+        d = np.asarray(dir_loc, np.float64)
+        d = d / np.linalg.norm(d)
+        look = eye_loc + d - np.array([0.0, 0.0, dip])
+        k = len(cams)
+        cams.append(Camera.look_at(f"{name_prefix}_{k:04d}", eye_loc @ F, look @ F, width=width, height=height,
+                                   fov_x_deg=fov_x_deg, up=F[2], id=first_id + k))
+
+    if paths is None:
+        if n is None or n < 0:
+            raise ValueError("n is required (>= 0) when no paths are given")
+        c = 0.5 * (lo + hi)
+        rx, ry = 0.4 * (hi[0] - lo[0]), 0.4 * (hi[1] - lo[1])
+        for k in range(n):
+            a = 2 * math.pi * k / max(n, 1)
+            eye = np.array([c[0] + rx * math.cos(a), c[1] + ry * math.sin(a), lo[2] + eye_height])
+            add(eye, np.array([c[0], c[1], eye[2]]) - eye)
+        return cams
+    side = math.radians(side_deg)
+    for path in paths:
+        P = np.asarray(path, np.float64) @ F.T
+        if P.ndim != 2 or P.shape[0] < 2 or P.shape[1] != 3:
+            raise ValueError("each path must be a [P >= 2, 3] array")
+        seg = np.diff(P, axis=0)
+        seg[:, 2] = 0.0
+        seglen = np.linalg.norm(seg, axis=1)
+        total = float(seglen.sum())
+        if total <= 0:
+            continue
+        step = spacing if spacing else total / 4.0
+        s_values = np.arange(step / 2, total, step)
+        cum = np.concatenate([[0.0], np.cumsum(seglen)])
+        for m, s in enumerate(s_values):
+            i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
+            f = (s - cum[i]) / max(seglen[i], 1e-12)
+            base = P[i] + f * (P[i + 1] - P[i])
+            eye = np.array([base[0], base[1], lo[2] + eye_height])
+            fwd = seg[i] / max(seglen[i], 1e-12)
+            for sign in (1.0, -1.0):
+                a = side * (1 if m % 2 == 0 else -1)
+                d = sign * fwd
+                rot = np.array([d[0] * math.cos(a) - d[1] * math.sin(a), d[0] * math.sin(a) + d[1] * math.cos(a), 0.0])
+                add(eye, rot)
+    return cams

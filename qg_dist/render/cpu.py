@@ -1,0 +1,703 @@
+"""The numba CPU rasterizer (the default backend): same answer as :mod:`qg_dist.render.reference`, fast.
+
+Pipeline for one view, every stage a numba kernel parallel over Gaussians or tiles:
+
+1. ``prepare`` (once per scene, reusable as a :class:`PreparedScene`): float64 3D covariances,
+   opacities and each Gaussian's largest scale.
+2. ``cull``: view depth of every centre, the near-plane and opacity < 1/255 culls, and a conservative
+   screen-box cull from the largest scale (no covariance work yet).
+3. ``sort``: a stable LSD radix sort of the survivors' float64 depths (ties keep input order, exactly
+   the reference's order) and its inverse.
+4. ``project`` (input order, so scene arrays stream): EWA covariance, conic, radius, SH colour and the
+   splat's pixel rect: the 3-sigma box clipped to the bounding box of the ellipse where
+   ``alpha >= 1/255`` can hold (nothing outside it can be blended, so the clip changes no pixel); one
+   64-byte float32 record per splat. The tiles (16x16 px) its support meets are found here, once: exact
+   min of the quadratic form over each tile's part of the rect, kept as a bit mask, and counted per
+   (input chunk, depth chunk, tile).
+5. ``bin``: prefix sums of those counts, then each depth chunk fills its own slots walking its splats
+   front to back: every tile list is in depth order with no per-pair sort.
+6. ``blend``: tiles in parallel (largest lists first, round robin over chunks); per tile the splats are
+   walked front to back, each only over the pixels of its rect inside the tile and, per row, inside its
+   ellipse; the tile stops once all its pixels are done.
+
+Memory: O(N) per-Gaussian arrays, O(pairs) int32 tile lists and the output images; per thread one tile of
+state. Never N x pixels. Precision: geometry and sort keys float64, splat records float32 (positions
+stored relative to the splat's rect corner), per-pixel accumulation float64.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numba as nb
+import numpy as np
+from numba import njit, prange
+
+from qg_dist.cameras.model import Camera
+from qg_dist.render.project import ALPHA_MAX, ALPHA_MIN, DILATION, FOV_CLAMP, T_MIN, Z_NEAR
+from qg_dist.render.sh import SH_C0, SH_C1, SH_C2, SH_C3
+from qg_dist.render.types import RenderPartial
+from qg_dist.scene.model import GaussianScene
+
+TILE = 16
+_NREC = 16  # float32 slots per splat record
+# record slots
+_X0, _X1, _Y0, _Y1, _UO, _VO, _CA, _CB, _CC, _OP, _PMIN, _CR, _CG, _CBL, _Z, _ICA = range(16)
+_PMIN_MARGIN = 1e-4  # the stored log-threshold is this much more permissive than the exact one
+_C2_0, _C2_1, _C2_2, _C2_3, _C2_4 = SH_C2
+_C3_0, _C3_1, _C3_2, _C3_3, _C3_4, _C3_5, _C3_6 = SH_C3
+
+
+class PreparedScene:
+    """Per-scene activations for rendering many views of one scene with the numba backend.
+
+    Holds float64 3D covariances [N, 6] (xx, xy, xz, yy, yz, zz), activated opacities [N], the largest
+    linear scale [N] and a contiguous float32 view of the SH [N, K, 3] (~ 64 + 12 K bytes per Gaussian).
+    """
+
+    def __init__(self, scene: GaussianScene):
+        self.scene = scene
+        self.n = len(scene)
+        self.positions = np.ascontiguousarray(scene.positions, np.float32)
+        self.sh = np.ascontiguousarray(scene.sh, np.float32)
+        self.sh_degree = scene.sh_degree
+        self.cov3d = np.empty((self.n, 6), np.float64)
+        self.opacity = np.empty(self.n, np.float64)
+        self.max_scale = np.empty(self.n, np.float64)
+        if self.n:
+            _activate(
+                np.ascontiguousarray(scene.scales, np.float32),
+                np.ascontiguousarray(scene.quats, np.float32),
+                np.ascontiguousarray(scene.opacity, np.float32),
+                self.cov3d,
+                self.opacity,
+                self.max_scale,
+            )
+
+    def __len__(self) -> int:
+        return self.n
+
+
+def prepare(scene: GaussianScene | PreparedScene) -> PreparedScene:
+    return scene if isinstance(scene, PreparedScene) else PreparedScene(scene)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# kernels
+# ---------------------------------------------------------------------------------------------------------
+
+
+@njit(parallel=True, cache=True)
+def _activate(log_scales, quats, logit, cov_out, opac_out, smax_out):
+    for i in prange(log_scales.shape[0]):
+        sx = math.exp(2.0 * np.float64(log_scales[i, 0]))
+        sy = math.exp(2.0 * np.float64(log_scales[i, 1]))
+        sz = math.exp(2.0 * np.float64(log_scales[i, 2]))
+        qw, qx, qy, qz = (np.float64(quats[i, 0]), np.float64(quats[i, 1]),
+                          np.float64(quats[i, 2]), np.float64(quats[i, 3]))
+        nrm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        qw /= nrm
+        qx /= nrm
+        qy /= nrm
+        qz /= nrm
+        r00 = 1 - 2 * (qy * qy + qz * qz)
+        r01 = 2 * (qx * qy - qw * qz)
+        r02 = 2 * (qx * qz + qw * qy)
+        r10 = 2 * (qx * qy + qw * qz)
+        r11 = 1 - 2 * (qx * qx + qz * qz)
+        r12 = 2 * (qy * qz - qw * qx)
+        r20 = 2 * (qx * qz - qw * qy)
+        r21 = 2 * (qy * qz + qw * qx)
+        r22 = 1 - 2 * (qx * qx + qy * qy)
+        cov_out[i, 0] = r00 * r00 * sx + r01 * r01 * sy + r02 * r02 * sz
+        cov_out[i, 1] = r00 * r10 * sx + r01 * r11 * sy + r02 * r12 * sz
+        cov_out[i, 2] = r00 * r20 * sx + r01 * r21 * sy + r02 * r22 * sz
+        cov_out[i, 3] = r10 * r10 * sx + r11 * r11 * sy + r12 * r12 * sz
+        cov_out[i, 4] = r10 * r20 * sx + r11 * r21 * sy + r12 * r22 * sz
+        cov_out[i, 5] = r20 * r20 * sx + r21 * r21 * sy + r22 * r22 * sz
+        opac_out[i] = 1.0 / (1.0 + math.exp(-np.float64(logit[i])))
+        smax_out[i] = math.sqrt(max(sx, max(sy, sz)))
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def _cull(pos, smax, opac, cam, keep, zbuf):
+    """keep[i] = 1 when Gaussian i may touch the image: z > near, opacity >= 1/255, and a conservative
+    screen box (largest scale, bound on the clamped Jacobian, dilation) meets the image."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7], cam[8]
+    t0, t1, t2 = cam[9], cam[10], cam[11]
+    fx, fy, ppx, ppy, W, H, limx, limy = cam[12], cam[13], cam[14], cam[15], cam[16], cam[17], cam[18], cam[19]
+    jn = math.sqrt(2.0 + limx * limx + limy * limy) * max(fx, fy)  # |J| * z is at most this
+    for i in prange(pos.shape[0]):
+        px, py, pz = np.float64(pos[i, 0]), np.float64(pos[i, 1]), np.float64(pos[i, 2])
+        z = r20 * px + r21 * py + r22 * pz + t2
+        zbuf[i] = z
+        if not (z > Z_NEAR) or not (opac[i] >= ALPHA_MIN):
+            keep[i] = 0
+            continue
+        x = r00 * px + r01 * py + r02 * pz + t0
+        y = r10 * px + r11 * py + r12 * pz + t1
+        u = fx * x / z + ppx
+        v = fy * y / z + ppy
+        s = jn * smax[i] / z
+        rb = 3.0 * math.sqrt(s * s + 2.0 * DILATION + 0.33) + 2.0
+        if u + rb >= 0.0 and u - rb <= W and v + rb >= 0.0 and v - rb <= H:
+            keep[i] = 1
+        else:
+            keep[i] = 0
+
+
+@njit(cache=True)
+def _u64_digit(k, shift):
+    return np.int64((k >> np.uint64(shift)) & np.uint64(255))
+
+
+@njit(cache=True)
+def _radix_argsort(keys):
+    """Stable argsort of uint64 keys (LSD radix, 8-bit digits; passes whose digit is constant skipped).
+
+    Serial on purpose: ~3 ns per key and pass, and no thread barriers (16 of them cost more than the
+    sort when the machine is shared)."""
+    n = keys.shape[0]
+    idx = np.arange(n).astype(np.int32)
+    kc = keys.copy()
+    kt = np.empty_like(kc)
+    it = np.empty_like(idx)
+    hist = np.zeros((8, 256), np.int64)
+    for i in range(n):  # all eight histograms in one read
+        k = kc[i]
+        for p in range(8):
+            hist[p, _u64_digit(k, 8 * p)] += 1
+    for p in range(8):
+        if hist[p].max() == n:
+            continue
+        run = 0
+        for d in range(256):
+            h = hist[p, d]
+            hist[p, d] = run
+            run += h
+        shift = 8 * p
+        for i in range(n):
+            d = _u64_digit(kc[i], shift)
+            j = hist[p, d]
+            hist[p, d] = j + 1
+            kt[j] = kc[i]
+            it[j] = idx[i]
+        kc, kt = kt, kc
+        idx, it = it, idx
+    return idx
+
+
+@njit(cache=True, error_model="numpy")
+def _splat(j, i, pos, cov, opac, sh, degree, cam, rec):
+    """Write the record of Gaussian i into rec[j]; False (and an empty rect) when it cannot be seen."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7], cam[8]
+    t0, t1, t2 = cam[9], cam[10], cam[11]
+    fx, fy, ppx, ppy, W, H, limx, limy = cam[12], cam[13], cam[14], cam[15], cam[16], cam[17], cam[18], cam[19]
+    cx, cy, cz = cam[20], cam[21], cam[22]
+    for s in range(_NREC):
+        rec[j, s] = 0.0
+    rec[j, _X0] = 1.0  # empty rect until proven otherwise
+    px, py, pz = np.float64(pos[i, 0]), np.float64(pos[i, 1]), np.float64(pos[i, 2])
+    x = r00 * px + r01 * py + r02 * pz + t0
+    y = r10 * px + r11 * py + r12 * pz + t1
+    z = r20 * px + r21 * py + r22 * pz + t2
+    u = fx * x / z + ppx
+    v = fy * y / z + ppy
+    tx = min(limx, max(-limx, x / z)) * z
+    ty = min(limy, max(-limy, y / z)) * z
+    j00 = fx / z
+    j02 = -fx * tx / (z * z)
+    j11 = fy / z
+    j12 = -fy * ty / (z * z)
+    # M = J @ R (2 x 3); cov2d = M Sigma M^T
+    m00 = j00 * r00 + j02 * r20
+    m01 = j00 * r01 + j02 * r21
+    m02 = j00 * r02 + j02 * r22
+    m10 = j11 * r10 + j12 * r20
+    m11 = j11 * r11 + j12 * r21
+    m12 = j11 * r12 + j12 * r22
+    sxx, sxy, sxz, syy, syz, szz = cov[i, 0], cov[i, 1], cov[i, 2], cov[i, 3], cov[i, 4], cov[i, 5]
+    a0 = sxx * m00 + sxy * m01 + sxz * m02
+    a1 = sxy * m00 + syy * m01 + syz * m02
+    a2 = sxz * m00 + syz * m01 + szz * m02
+    b0 = sxx * m10 + sxy * m11 + sxz * m12
+    b1 = sxy * m10 + syy * m11 + syz * m12
+    b2 = sxz * m10 + syz * m11 + szz * m12
+    ca = m00 * a0 + m01 * a1 + m02 * a2 + DILATION
+    cb = m00 * b0 + m01 * b1 + m02 * b2
+    cc = m10 * b0 + m11 * b1 + m12 * b2 + DILATION
+    det = ca * cc - cb * cb
+    if not (det > 0.0):
+        return False
+    ia = cc / det
+    ib = -cb / det
+    ic = ca / det
+    mid = 0.5 * (ca + cc)
+    lam1 = mid + math.sqrt(max(0.1, mid * mid - det))
+    r = math.ceil(3.0 * math.sqrt(lam1))
+    o = opac[i]
+    pmin = -math.log(255.0 * o) - _PMIN_MARGIN  # the blend skips power < pmin
+    kq = -2.0 * pmin  # Q = -2 power <= kq on the support
+    # bounding box of that ellipse (half-widths sqrt(kq * cov_xx), sqrt(kq * cov_yy)), inside the 3-sigma box
+    ex = min(r, math.sqrt(kq * ca) * (1.0 + 1e-4) + 1e-3)
+    ey = min(r, math.sqrt(kq * cc) * (1.0 + 1e-4) + 1e-3)
+    x0 = max(0.0, math.ceil(u - ex - 0.5))
+    x1 = min(W - 1.0, math.floor(u + ex - 0.5))
+    y0 = max(0.0, math.ceil(v - ey - 0.5))
+    y1 = min(H - 1.0, math.floor(v + ey - 0.5))
+    if not (x0 <= x1 and y0 <= y1 and math.isfinite(ia) and math.isfinite(ib) and math.isfinite(ic)):
+        return False
+    dx = px - cx
+    dy = py - cy
+    dz = pz - cz
+    dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+    dx /= dn
+    dy /= dn
+    dz /= dn
+    xx = dx * dx
+    yy = dy * dy
+    zz = dz * dz
+    xy = dx * dy
+    yz = dy * dz
+    xz = dx * dz
+    # basis values (0 above the scene's degree), then one dot product per channel
+    b1 = b2 = b3 = b4 = b5 = b6 = b7 = b8 = b9 = b10 = b11 = b12 = b13 = b14 = b15 = 0.0
+    if degree > 0:
+        b1 = -SH_C1 * dy
+        b2 = SH_C1 * dz
+        b3 = -SH_C1 * dx
+    if degree > 1:
+        b4 = _C2_0 * xy
+        b5 = _C2_1 * yz
+        b6 = _C2_2 * (2.0 * zz - xx - yy)
+        b7 = _C2_3 * xz
+        b8 = _C2_4 * (xx - yy)
+    if degree > 2:
+        b9 = _C3_0 * dy * (3.0 * xx - yy)
+        b10 = _C3_1 * xy * dz
+        b11 = _C3_2 * dy * (4.0 * zz - xx - yy)
+        b12 = _C3_3 * dz * (2.0 * zz - 3.0 * xx - 3.0 * yy)
+        b13 = _C3_4 * dx * (4.0 * zz - xx - yy)
+        b14 = _C3_5 * dz * (xx - yy)
+        b15 = _C3_6 * dx * (xx - 3.0 * yy)
+    for ch in range(3):
+        val = SH_C0 * sh[i, 0, ch]
+        if degree > 0:
+            val += b1 * sh[i, 1, ch] + b2 * sh[i, 2, ch] + b3 * sh[i, 3, ch]
+        if degree > 1:
+            val += (b4 * sh[i, 4, ch] + b5 * sh[i, 5, ch] + b6 * sh[i, 6, ch] + b7 * sh[i, 7, ch]
+                    + b8 * sh[i, 8, ch])
+        if degree > 2:
+            val += (b9 * sh[i, 9, ch] + b10 * sh[i, 10, ch] + b11 * sh[i, 11, ch] + b12 * sh[i, 12, ch]
+                    + b13 * sh[i, 13, ch] + b14 * sh[i, 14, ch] + b15 * sh[i, 15, ch])
+        rec[j, _CR + ch] = max(val + 0.5, 0.0)
+    rec[j, _X0] = x0
+    rec[j, _X1] = x1
+    rec[j, _Y0] = y0
+    rec[j, _Y1] = y1
+    rec[j, _UO] = u - x0
+    rec[j, _VO] = v - y0
+    rec[j, _CA] = ia
+    rec[j, _CB] = ib
+    rec[j, _CC] = ic
+    rec[j, _OP] = o
+    rec[j, _PMIN] = pmin
+    rec[j, _Z] = z
+    rec[j, _ICA] = 1.0 / np.float64(rec[j, _CA])
+    return True
+
+
+@njit(cache=True)
+def _quad_min_rect(A, B, C, xa, xb, ya, yb):
+    """min over [xa, xb] x [ya, yb] of A x^2 + 2 B x y + C y^2 (A, C > 0, AC > B^2)."""
+    if xa <= 0.0 <= xb and ya <= 0.0 <= yb:
+        return 0.0
+    best = np.inf
+    for e in (xa, xb):
+        y = min(yb, max(ya, -B * e / C))
+        best = min(best, A * e * e + 2.0 * B * e * y + C * y * y)
+    for f in (ya, yb):
+        x = min(xb, max(xa, -B * f / A))
+        best = min(best, A * x * x + 2.0 * B * x * f + C * f * f)
+    return best
+
+
+@njit(cache=True)
+def _hits_tile(rec, k, tx, ty):
+    """Whether splat k's support can reach a pixel centre of tile (tx, ty) (conservative)."""
+    x0 = np.float64(rec[k, _X0])
+    y0 = np.float64(rec[k, _Y0])
+    pxa = max(x0, tx * TILE)
+    pxb = min(np.float64(rec[k, _X1]), tx * TILE + TILE - 1.0)
+    pya = max(y0, ty * TILE)
+    pyb = min(np.float64(rec[k, _Y1]), ty * TILE + TILE - 1.0)
+    uo = np.float64(rec[k, _UO])
+    vo = np.float64(rec[k, _VO])
+    kq = -2.0 * np.float64(rec[k, _PMIN])
+    kq = kq * (1.0 + 1e-4) + 1e-4
+    q = _quad_min_rect(np.float64(rec[k, _CA]), np.float64(rec[k, _CB]), np.float64(rec[k, _CC]),
+                       pxa - x0 + 0.5 - uo, pxb - x0 + 0.5 - uo, pya - y0 + 0.5 - vo, pyb - y0 + 0.5 - vo)
+    return q <= kq
+
+
+_MASK_TILES = 63  # boxes of up to this many tiles keep their hit set as a bit mask
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def _project(vis, rank, pos, cov, opac, sh, degree, cam, ntx, nty, nch, rec, tinfo):
+    """Records rec[j] for Gaussians vis[j] (input order), each splat's tile box and tile-hit mask in tinfo[j],
+    and counts[c, d, tile]: hits from input chunk c among the splats of depth chunk d."""
+    m = vis.shape[0]
+    ntiles = ntx * nty
+    step = (m + nch - 1) // nch
+    counts = np.zeros((nch, nch, ntiles), np.int32)
+    for c in prange(nch):
+        for j in range(c * step, min(m, (c + 1) * step)):
+            if not _splat(j, vis[j], pos, cov, opac, sh, degree, cam, rec):
+                tinfo[j, 0] = -1
+                continue
+            d = rank[j] // step
+            tx0 = int(rec[j, _X0]) // TILE
+            tx1 = int(rec[j, _X1]) // TILE
+            ty0 = int(rec[j, _Y0]) // TILE
+            ty1 = int(rec[j, _Y1]) // TILE
+            tw = tx1 - tx0 + 1
+            th = ty1 - ty0 + 1
+            tinfo[j, 0] = tx0 | (ty0 << 16) | (tw << 32) | (th << 48)
+            mask = 0
+            if tw * th == 1:
+                mask = 1
+                counts[c, d, ty0 * ntx + tx0] += 1
+            else:
+                b = 0
+                for ty in range(ty0, ty1 + 1):
+                    for tx in range(tx0, tx1 + 1):
+                        if _hits_tile(rec, j, tx, ty):
+                            counts[c, d, ty * ntx + tx] += 1
+                            if b < _MASK_TILES:
+                                mask |= 1 << b
+                        b += 1
+            tinfo[j, 1] = mask
+    return counts
+
+
+@njit(cache=True)
+def _offsets(counts):
+    """tile_ptr [ntiles + 1] and the first slot of each depth chunk in each tile, [nch, ntiles]."""
+    nch = counts.shape[0]
+    ntiles = counts.shape[2]
+    tile_ptr = np.zeros(ntiles + 1, np.int64)
+    start = np.zeros((nch, ntiles), np.int64)
+    run = 0
+    for t in range(ntiles):
+        tile_ptr[t] = run
+        for d in range(nch):
+            start[d, t] = run
+            for c in range(nch):
+                run += counts[c, d, t]
+    tile_ptr[ntiles] = run
+    return tile_ptr, start
+
+
+@njit(parallel=True, cache=True)
+def _fill(perm, rec, tinfo, start, ntx, npairs):
+    """Tile lists in depth order: each depth chunk fills its own slots, walking its splats front to back."""
+    m = perm.shape[0]
+    nch = start.shape[0]
+    step = (m + nch - 1) // nch
+    tile_list = np.empty(npairs, np.int32)
+    for d in prange(nch):
+        cur = start[d].copy()
+        for k in range(d * step, min(m, (d + 1) * step)):
+            j = perm[k]
+            w0 = tinfo[j, 0]
+            if w0 < 0:
+                continue
+            tx0 = w0 & 0xFFFF
+            ty0 = (w0 >> 16) & 0xFFFF
+            tw = (w0 >> 32) & 0xFFFF
+            th = (w0 >> 48) & 0xFFFF
+            mask = tinfo[j, 1]
+            b = 0
+            for ty in range(ty0, ty0 + th):
+                for tx in range(tx0, tx0 + tw):
+                    if b < _MASK_TILES:
+                        hit = (mask >> b) & 1
+                    else:
+                        hit = 1 if _hits_tile(rec, j, tx, ty) else 0
+                    if hit:
+                        t = ty * ntx + tx
+                        tile_list[cur[t]] = j
+                        cur[t] += 1
+                    b += 1
+    return tile_list
+
+
+@njit(parallel=True, cache=True)
+def _inverse(perm):
+    rank = np.empty_like(perm)
+    for k in prange(perm.shape[0]):
+        rank[perm[k]] = k
+    return rank
+
+
+_LN2 = math.log(2.0)
+_POW2_EIGHTHS = np.array([2.0 ** (-m / 8.0) for m in range(512)])
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _exp_neg(x):
+    """exp(x) for -44 < x <= 0 with relative error < 2e-9 and no libm call (keeps the blend loop in
+    registers): x = r - m ln2 / 8 with |r| <= ln2 / 16, a degree-4 polynomial times a table of 2^(-m/8)."""
+    m = int(-x * (8.0 / _LN2) + 0.5)
+    r = x + m * (_LN2 / 8.0)
+    return (1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0))))) * _POW2_EIGHTHS[m]
+
+
+_BLEND_CHUNKS = 64  # tile groups handed to the threads
+_BATCH = 128  # records copied to a local buffer at a time (independent loads overlap; the blend then hits L1)
+
+
+@njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
+def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nch,
+           out_color, out_T, out_depth, out_mw, out_mi, out_feat, stats, pair_w):
+    """pair_w: [pairs] float64 zeros to receive each (tile, splat) pair's summed blend weight, or [0]."""
+    ntiles = tile_order.shape[0]
+    want_w = pair_w.shape[0] > 0
+    nf = feat.shape[1]
+    npx = TILE * TILE
+    for c in prange(nch):  # chunk c takes tiles c, c + nch, ... of the largest-first order
+        T = np.empty(npx)
+        col = np.empty((npx, 3))
+        dep = np.empty(npx)
+        mw = np.empty(npx)
+        mi = np.empty(npx, np.int64)
+        fe = np.empty((npx, nf))
+        done = np.empty(npx, np.uint8)
+        buf = np.empty((_BATCH, _NREC), np.float32)
+        for q in range(c, ntiles, nch):
+            tile = tile_order[q]
+            ty = tile // ntx
+            tx = tile - ty * ntx
+            bx = tx * TILE
+            by = ty * TILE
+            tw = min(TILE, W - bx)
+            th = min(TILE, H - by)
+            for p in range(npx):
+                T[p] = 1.0
+                col[p, 0] = 0.0
+                col[p, 1] = 0.0
+                col[p, 2] = 0.0
+                dep[p] = 0.0
+                mw[p] = 0.0
+                mi[p] = -1
+                done[p] = 0
+                for f in range(nf):
+                    fe[p, f] = 0.0
+            n_live = tw * th
+            n_eval = 0
+            n_blend = 0
+            g0 = tile_ptr[tile]
+            g1 = tile_ptr[tile + 1]
+            for gb in range(g0, g1, _BATCH):
+                if n_live == 0:
+                    break
+                ge = min(g1, gb + _BATCH)
+                for g in range(gb, ge):
+                    kk = tile_list[g]
+                    for s in range(_NREC):
+                        buf[g - gb, s] = rec[kk, s]
+                for g in range(gb, ge):
+                    if n_live == 0:
+                        break
+                    b = g - gb
+                    gx0 = int(buf[b, _X0])
+                    gy0 = int(buf[b, _Y0])
+                    lx0 = max(gx0, bx) - bx
+                    lx1 = min(int(buf[b, _X1]), bx + tw - 1) - bx
+                    ly0 = max(gy0, by) - by
+                    ly1 = min(int(buf[b, _Y1]), by + th - 1) - by
+                    ca = np.float64(buf[b, _CA])
+                    cb = np.float64(buf[b, _CB])
+                    cc = np.float64(buf[b, _CC])
+                    ica = np.float64(buf[b, _ICA])
+                    op = np.float64(buf[b, _OP])
+                    pmin = np.float64(buf[b, _PMIN])
+                    cr = np.float64(buf[b, _CR])
+                    cg = np.float64(buf[b, _CG])
+                    cbl = np.float64(buf[b, _CBL])
+                    z = np.float64(buf[b, _Z])
+                    offx = bx - gx0 + 0.5 - np.float64(buf[b, _UO])
+                    offy = by - gy0 + 0.5 - np.float64(buf[b, _VO])
+                    kq = -2.0 * pmin * (1.0 + 1e-5) + 1e-5
+                    dsc0 = cb * cb - ca * cc
+                    wsum = 0.0
+                    for ly in range(ly0, ly1 + 1):
+                        dy = ly + offy
+                        # this row's span of the ellipse Q <= kq (where power >= pmin can hold)
+                        disc = dsc0 * dy * dy + ca * kq
+                        if disc < 0.0:
+                            continue
+                        sq = math.sqrt(disc)
+                        xa = max(lx0, int(math.ceil((-cb * dy - sq) * ica - offx)))
+                        xb = min(lx1, int(math.floor((-cb * dy + sq) * ica - offx)))
+                        hyy = -0.5 * cc * dy * dy
+                        hxy = cb * dy
+                        row = ly * TILE
+                        for lx in range(xa, xb + 1):
+                            p = row + lx
+                            if done[p]:
+                                continue
+                            dx = lx + offx
+                            n_eval += 1
+                            power = -0.5 * ca * dx * dx + hyy - hxy * dx
+                            if power > 0.0 or power < pmin:
+                                continue
+                            alpha = min(ALPHA_MAX, op * _exp_neg(power))
+                            if alpha < ALPHA_MIN:
+                                continue
+                            tp = T[p]
+                            test_t = tp * (1.0 - alpha)
+                            if test_t < T_MIN:
+                                done[p] = 1
+                                n_live -= 1
+                                continue
+                            w = alpha * tp
+                            n_blend += 1
+                            wsum += w
+                            col[p, 0] += w * cr
+                            col[p, 1] += w * cg
+                            col[p, 2] += w * cbl
+                            dep[p] += w * z
+                            for f in range(nf):
+                                fe[p, f] += w * feat[tile_list[g], f]
+                            if w > mw[p]:
+                                mw[p] = w
+                                mi[p] = tile_list[g]
+                            T[p] = test_t
+                    if want_w:
+                        pair_w[g] = wsum
+            stats[tile, 0] = n_eval
+            stats[tile, 1] = n_blend
+            for ly in range(th):
+                for lx in range(tw):
+                    p = ly * TILE + lx
+                    yy = by + ly
+                    xx = bx + lx
+                    out_T[yy, xx] = T[p]
+                    out_color[yy, xx, 0] = col[p, 0]
+                    out_color[yy, xx, 1] = col[p, 1]
+                    out_color[yy, xx, 2] = col[p, 2]
+                    out_depth[yy, xx] = dep[p]
+                    out_mw[yy, xx] = mw[p]
+                    out_mi[yy, xx] = ids_sorted[mi[p]] if mi[p] >= 0 else -1
+                    for f in range(nf):
+                        out_feat[yy, xx, f] = fe[p, f]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# driver
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _camera_vector(cam: Camera) -> np.ndarray:
+    R = np.asarray(cam.R, np.float64)
+    t = np.asarray(cam.t, np.float64)
+    return np.concatenate([
+        R.reshape(9), t,
+        [cam.fx, cam.fy, cam.ppx, cam.ppy, float(cam.width), float(cam.height),
+         FOV_CLAMP * cam.tan_fovx, FOV_CLAMP * cam.tan_fovy],
+        cam.center,
+    ]).astype(np.float64)
+
+
+def render_partial_cpu(
+    scene: GaussianScene | PreparedScene,
+    cam: Camera,
+    *,
+    features: np.ndarray | None = None,  # [N, F]
+    ids: np.ndarray | None = None,  # [N] int64
+    timings: dict | None = None,  # filled with seconds per stage (and counts) when given
+) -> RenderPartial:
+    return _render(scene, cam, features, ids, timings, False)[0]
+
+
+def gaussian_weight_sums_cpu(scene: GaussianScene | PreparedScene, cam: Camera) -> np.ndarray:
+    """[N] float64: each Gaussian's blend weight w summed over all pixels of the view."""
+    return _render(scene, cam, None, None, None, True)[1]
+
+
+def _render(scene, cam, features, ids, timings, want_weights):
+    clock = time.perf_counter
+    t_start = clock()
+    ps = prepare(scene)
+    t_prep = clock()
+    n = ps.n
+    H, W = cam.height, cam.width
+    nthreads = nb.get_num_threads()
+    nchunks = 2 * max(1, nthreads)
+    camv = _camera_vector(cam)
+
+    keep = np.empty(n, np.uint8)
+    zbuf = np.empty(n, np.float64)
+    if n:
+        _cull(ps.positions, ps.max_scale, ps.opacity, camv, keep, zbuf)
+    vis = np.flatnonzero(keep)  # record row j <-> Gaussian vis[j]
+    m = len(vis)
+    t_cull = clock()
+
+    if m:
+        keys = zbuf[vis]  # all > Z_NEAR > 0: their IEEE bits sort like the values
+        perm = _radix_argsort(keys.view(np.uint64))  # record rows in depth order, ties by index
+        rank = _inverse(perm)
+    else:
+        perm = rank = np.zeros(0, np.int32)
+    t_sort = clock()
+
+    ntx = (W + TILE - 1) // TILE
+    nty = (H + TILE - 1) // TILE
+    rec = np.empty((m, _NREC), np.float32)
+    tinfo = np.empty((m, 2), np.int64)
+    counts = _project(vis, rank, ps.positions, ps.cov3d, ps.opacity, ps.sh, ps.sh_degree, camv, ntx, nty,
+                      nchunks, rec, tinfo)
+    t_proj = clock()
+
+    tile_ptr, start = _offsets(counts)
+    tile_list = _fill(perm, rec, tinfo, start, ntx, int(tile_ptr[-1]))
+    cost = np.diff(tile_ptr)
+    tile_order = np.argsort(-cost, kind="stable").astype(np.int64)
+    t_bin = clock()
+
+    if features is not None:
+        feats = np.asarray(features, np.float32)  # [N, F]
+        feat_sorted = np.ascontiguousarray(feats[vis])
+    else:
+        feat_sorted = np.zeros((m, 0), np.float32)
+    nf = feat_sorted.shape[1]
+    ids_all = np.arange(n, dtype=np.int64) if ids is None else np.asarray(ids, np.int64)
+    ids_sorted = np.ascontiguousarray(ids_all[vis]) if m else np.zeros(1, np.int64)
+
+    out_color = np.empty((H, W, 3), np.float32)
+    out_T = np.empty((H, W), np.float32)
+    out_depth = np.empty((H, W), np.float32)
+    out_mw = np.empty((H, W), np.float32)
+    out_mi = np.empty((H, W), np.int64)
+    out_feat = np.empty((H, W, nf), np.float32)
+    stats = np.zeros((ntx * nty, 2), np.int64)
+    pair_w = np.zeros(len(tile_list) if want_weights else 0, np.float64)
+    _blend(rec, feat_sorted, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, _BLEND_CHUNKS,
+           out_color, out_T, out_depth, out_mw, out_mi, out_feat, stats, pair_w)
+    t_blend = clock()
+    if timings is not None:
+        timings.update(
+            prepare=t_prep - t_start, cull=t_cull - t_prep, sort=t_sort - t_cull, project=t_proj - t_sort,
+            bin=t_bin - t_proj, blend=t_blend - t_bin, total=t_blend - t_start,
+            visible=m, pairs=int(tile_ptr[-1]), evals=int(stats[:, 0].sum()), blends=int(stats[:, 1].sum()),
+        )
+    part = RenderPartial(out_color, out_T, out_depth, out_mw, out_mi, out_feat if features is not None else None)
+    weights = None
+    if want_weights:
+        weights = np.zeros(n, np.float64)
+        weights[vis] = np.bincount(tile_list, weights=pair_w, minlength=m)
+    return part, weights

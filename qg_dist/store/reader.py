@@ -1,0 +1,194 @@
+"""Open a tile store, read its index and load tiles, with a clear error for anything wrong.
+
+    store = open_store("city.zarr")            # or "s3://bucket/city.zarr", storage_options={...}
+    order = front_to_back(store.tree, cam.center)
+    tile = store.load_tile(order[0])           # Tile: scene, source_index, labels
+
+Every problem is a ``QGInputError`` naming the store or the tile: not a store, an interrupted import
+(``STORE.zarr.partial`` beside it, or ``complete`` false), another schema version, a missing tile group,
+a tile array with missing chunks, a chunk that fails its checksum or does not decode, counts that disagree
+with the index. ``load_tile`` checks that every chunk of the tile exists (one listing per array), because
+zarr reads a missing chunk as its fill value; ``verify=False`` skips that.
+
+Notes: opening reads the root metadata and the index (O(T) values, plus nothing per Gaussian); a tile
+load reads only that tile's chunks: memory is the tile (~250 bytes per Gaussian at SH degree 3).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from qg_dist.errors import QGInputError
+from qg_dist.scene.model import GaussianScene
+from qg_dist.store import schema
+from qg_dist.store.kdtree import KdTree
+from qg_dist.store.location import Location, parse_location
+from qg_dist.store.tile import Tile, TileIndex, clip_box
+from qg_dist.store.writer import read_root_attrs
+
+
+def is_tile_store(url: str | os.PathLike, storage_options: dict | None = None) -> bool:
+    """Whether ``url`` holds a tile store (complete or not); for commands that take a SCENE or a STORE."""
+    try:
+        loc = parse_location(url, storage_options)
+        return read_root_attrs(loc) is not None or loc.with_suffix(schema.PARTIAL_SUFFIX).exists()
+    except Exception:
+        return False
+
+
+@dataclass
+class TileStore:
+    url: str
+    attrs: dict  # the root description (schema.ROOT_ATTR)
+    tree: KdTree
+    index: TileIndex
+    _root: object
+    _loc: Location
+
+    @property
+    def n_gaussians(self) -> int:
+        return int(self.attrs["n_gaussians"])
+
+    @property
+    def n_tiles(self) -> int:
+        return int(self.attrs["n_tiles"])
+
+    @property
+    def sh_degree(self) -> int:
+        return int(self.attrs["sh_degree"])
+
+    @property
+    def has_labels(self) -> bool:
+        return bool(self.attrs.get("has_labels"))
+
+    def tile_url(self, tile_id: int) -> str:
+        return f"{self.url}/{schema.tile_group(tile_id)}"
+
+    def load_tile(self, tile_id: int, *, verify: bool = True, ghosts: bool = True) -> Tile:
+        """The Gaussians of tile ``tile_id`` (rows in increasing source index); ``ghosts``: also its ghost
+        copies, ``shared`` flags and clip box (what exact sort-last rendering needs)."""
+        t = int(tile_id)
+        if not 0 <= t < self.n_tiles:
+            raise QGInputError(self.url, f"tile {t} does not exist (the store has {self.n_tiles} tiles)")
+        where = self.tile_url(t)
+        if verify and not self._loc.has(f"{schema.tile_group(t)}/zarr.json"):
+            raise QGInputError(where, f"tile {t} is missing from the store (the store is damaged: "
+                                      "re-run qg tile --overwrite)")
+        try:
+            g = self._root[schema.tile_group(t)]
+        except KeyError:
+            raise QGInputError(where, f"tile {t} is missing from the store") from None
+        if g.attrs.get("complete") is not True:
+            raise QGInputError(where, f"tile {t} is incomplete (re-run qg tile to finish the import)")
+        n = int(self.index.count[t])
+        names = list(schema.TILE_COLUMNS) + [c for c in ("labels", "normals") if self._has_column(c)]
+        names += [f"extra/{e}" for e in self.attrs.get("extra", [])]
+        cols = {name: self._read(g, name, t, where, n, verify) for name in names}
+        src = cols["source_index"]
+        if verify and n and (src.min() < 0 or np.any(np.diff(src) <= 0) or src.max() >= self.n_gaussians):
+            raise QGInputError(where, f"tile {t}: source_index is damaged (not increasing ids in [0, N))")
+        scene = GaussianScene(
+            positions=cols["positions"], scales=cols["scales"], quats=cols["quats"], opacity=cols["opacity"],
+            sh=cols["sh"], normals=cols.get("normals"),
+            extra={e: cols[f"extra/{e}"] for e in self.attrs.get("extra", [])},
+        )
+        tile = Tile(t, scene, src.astype(np.int64, copy=False), cols.get("labels"))
+        if ghosts:
+            shared = self._read(g, "shared", t, where, int(self.index.count[t]), verify)
+            gc = {name: self._read(g, f"ghosts/{name}", t, where, int(self.index.ghost_count[t]), verify)
+                  for name in schema.GHOST_COLUMNS}
+            if verify and np.any(shared > 1):
+                raise QGInputError(where, f"tile {t}: array shared is damaged")
+            tile.shared = shared.astype(bool)
+            tile.ghosts = GaussianScene(gc["positions"], gc["scales"], gc["quats"], gc["opacity"], gc["sh"])
+            tile.ghost_index = gc["source_index"].astype(np.int64, copy=False)
+            tile.clip_lo, tile.clip_hi = clip_box(self.tree, t)
+        return tile
+
+    def _read(self, g, name: str, t: int, where: str, n: int, verify: bool) -> np.ndarray:
+        try:
+            arr = g[name]
+        except KeyError:
+            raise QGInputError(where, f"tile {t}: array {name} is missing") from None
+        if arr.shape[:1] != (n,):
+            raise QGInputError(where, f"tile {t}: array {name} has {arr.shape[0]} rows, the index says {n}")
+        if verify and arr.nchunks_initialized != arr.nchunks:
+            raise QGInputError(where, f"tile {t}: array {name} has {arr.nchunks_initialized} of its {arr.nchunks} "
+                                      "chunks (the store is damaged: re-run qg tile --overwrite)")
+        try:
+            return arr[...]
+        except Exception as exc:  # checksum mismatch, truncated or undecodable chunk
+            raise QGInputError(where, f"tile {t}: array {name} cannot be read ({type(exc).__name__}: {exc}); "
+                                      "the store is damaged: re-run qg tile --overwrite") from None
+
+    def _has_column(self, name: str) -> bool:
+        return bool(self.attrs.get("has_labels" if name == "labels" else "has_normals"))
+
+    def locate(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tile [n] int32, row [n] int32) of the input vertices ``ids`` [n] (any order, repeats allowed)."""
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        if ids.size == 0:
+            return np.zeros(0, np.int32), np.zeros(0, np.int32)
+        if ids.min() < 0 or ids.max() >= self.n_gaussians:
+            raise QGInputError(self.url, f"Gaussian id out of range [0, {self.n_gaussians})")
+        uniq, inv = np.unique(ids, return_inverse=True)
+        ig = self._root["index"]
+        owner = np.asarray(ig["owner"].get_orthogonal_selection((uniq,)))
+        row = np.asarray(ig["row"].get_orthogonal_selection((uniq,)))
+        if np.any(owner < 0) or np.any(row < 0):
+            raise QGInputError(f"{self.url}/index", "owner/row index is damaged")
+        return owner[inv].astype(np.int32), row[inv].astype(np.int32)
+
+    def positions_of(self, ids: np.ndarray) -> np.ndarray:
+        """Centres [n, 3] float32 of the input vertices ``ids``, reading only the tiles that hold them."""
+        tiles, rows = self.locate(ids)
+        out = np.empty((len(tiles), 3), np.float32)
+        for t in np.unique(tiles):
+            sel = tiles == t
+            arr = self._root[f"{schema.tile_group(int(t))}/positions"]
+            out[sel] = np.asarray(arr.get_orthogonal_selection((rows[sel], slice(None))))
+        return out
+
+
+def open_store(url: str | os.PathLike, *, storage_options: dict | None = None) -> TileStore:
+    """Open a complete tile store (path or fsspec URL); QGInputError naming the problem otherwise."""
+    import zarr
+
+    loc = parse_location(url, storage_options)
+    where = loc.url
+    partial = loc.with_suffix(schema.PARTIAL_SUFFIX)
+    if not loc.exists():
+        if partial.exists():
+            raise QGInputError(where, "incomplete tile store: an import into it was interrupted "
+                                      f"({partial.url} is left); re-run qg tile to finish it")
+        raise QGInputError(where, "no tile store here (no zarr.json)")
+    attrs = read_root_attrs(loc)
+    if attrs is None:
+        raise QGInputError(where, "not a qg tile store (a zarr hierarchy without the qg_tile_store attribute)")
+    if attrs.get("format") != schema.FORMAT or attrs.get("version") != schema.VERSION:
+        raise QGInputError(where, f"tile store format {attrs.get('format')} v{attrs.get('version')}, this "
+                                  f"qg-dist reads {schema.FORMAT} v{schema.VERSION}: re-run qg tile")
+    if attrs.get("complete") is not True:
+        raise QGInputError(where, "incomplete tile store: its import did not finish; re-run qg tile to resume it")
+    try:
+        root = zarr.open_group(loc.zarr_store(read_only=True), mode="r", zarr_format=3)
+        ig = root["index"]
+        tree = KdTree.from_arrays({k: ig[k][...] for k in schema.KD_ARRAYS})
+        index = TileIndex.from_arrays({k: ig[k][...] for k in schema.TILE_INDEX_ARRAYS})
+    except QGInputError:
+        raise
+    except Exception as exc:
+        raise QGInputError(f"{where}/index", f"the tile index cannot be read ({type(exc).__name__}: {exc})") from None
+    problem = tree.check()
+    if problem is None and tree.n_tiles != int(attrs.get("n_tiles", -1)):
+        problem = f"{tree.n_tiles} kd leaves but n_tiles = {attrs.get('n_tiles')}"
+    if problem is None and (len(index) != tree.n_tiles or not np.array_equal(index.count, tree.tile_counts)):
+        problem = "per-tile counts disagree with the kd-tree"
+    if problem is None and int(index.count.sum()) != int(attrs.get("n_gaussians", -1)):
+        problem = "tile counts do not add up to n_gaussians"
+    if problem:
+        raise QGInputError(f"{where}/index", f"the tile index is damaged: {problem}")
+    return TileStore(where, attrs, tree, index, root, loc)
