@@ -134,6 +134,7 @@ def child(args) -> None:
             cam = Camera.look_at("bench", centre + np.array([0.4, -1.0, 0.5]) * 0.6 * size, centre,
                                  width=args.res[0], height=args.res[0])
     rss_scene = rss_mib()
+    prepare(scene)  # warm (numba cache)
     t = time.perf_counter()
     ps = prepare(scene)
     t_prepare = time.perf_counter() - t

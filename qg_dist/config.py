@@ -39,6 +39,8 @@ class ViewsConfig:
     width: int = _f(512, "image width in pixels")
     height: int = _f(512, "image height in pixels")
     fov_deg: float = _f(60.0, "horizontal field of view in degrees")
+    up: tuple[float, float, float] = _f((0.0, 0.0, 1.0), "world up of generated views (COLMAP/Inria captures: often [0, -1, 0])")
+    robust_bounds: float = _f(0.01, "generated views frame the centres' [q, 1 - q] quantile box (ignores floaters)")
 
 
 @dataclass

@@ -178,3 +178,29 @@ def street_cameras(bounds_min, bounds_max, n: int | None = None, *, width: int, 
                 rot = np.array([d[0] * math.cos(a) - d[1] * math.sin(a), d[0] * math.sin(a) + d[1] * math.cos(a), 0.0])
                 add(eye, rot)
     return cams
+
+
+def generate_views(kind: str, bounds_min, bounds_max, count: int, *, width: int, height: int,
+                   fov_deg: float = 60.0, up=(0.0, 0.0, 1.0)) -> list[Camera]:
+    """``count`` views of one kind (orbit, aerial, street) around a box: the fallback when a scene comes
+    without cameras.json."""
+    if count < 1:
+        raise ValueError("count must be >= 1")
+    lo, hi = np.asarray(bounds_min, np.float64), np.asarray(bounds_max, np.float64)
+    if kind == "orbit":
+        return orbit_cameras(lo, hi, count, width=width, height=height, fov_x_deg=fov_deg, up=up)
+    if kind == "aerial":
+        headings = 4
+        cells = max(1, math.ceil(count / headings))
+        nx = max(1, int(math.ceil(math.sqrt(cells))))
+        ny = max(1, math.ceil(cells / nx))
+        F = up_frame(up)
+        llo, lhi = _local_box(lo, hi, F)
+        ext = float(np.max(lhi[:2] - llo[:2])) if len(llo) >= 2 else float(np.max(hi - lo))
+        altitude = max(float(lhi[2] - llo[2]) * 1.5, 0.35 * ext)
+        cams = aerial_grid_cameras(lo, hi, nx=nx, ny=ny, width=width, height=height, altitude=altitude,
+                                   headings=headings, fov_x_deg=fov_deg, up=up)
+        return cams[:count]
+    if kind == "street":
+        return street_cameras(lo, hi, count, width=width, height=height, fov_x_deg=fov_deg, up=up)
+    raise ValueError(f"unknown view kind {kind!r} (orbit, aerial, street)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from qg_dist.config import Config, ViewsConfig, apply_overrides, load_config
+from qg_dist.errors import QGInputError
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
@@ -26,6 +27,14 @@ def load_views(cameras_path: str | None, scene, views: ViewsConfig):
         return read_cameras_json(cameras_path)
     from qg_dist.cameras.generate import generate_views
 
-    lo, hi = scene.bounds()
-    return generate_views(views.kind, lo, hi, views.count, width=views.width, height=views.height,
-                          fov_deg=views.fov_deg)
+    import numpy as np
+
+    q = views.robust_bounds
+    step = max(1, len(scene) // 200_000)  # quantiles from a strided sample: bounded cost at any N
+    sample = np.asarray(scene.positions[::step], np.float64)
+    lo, hi = np.quantile(sample, q, axis=0), np.quantile(sample, 1.0 - q, axis=0)
+    try:
+        return generate_views(views.kind, lo, hi, views.count, width=views.width, height=views.height,
+                              fov_deg=views.fov_deg, up=views.up)
+    except ValueError as exc:
+        raise QGInputError(None, f"cannot generate views: {exc}") from None

@@ -65,6 +65,7 @@ class PreparedScene:
         self.cov3d = np.empty((self.n, 6), np.float64)
         self.opacity = np.empty(self.n, np.float64)
         self.max_scale = np.empty(self.n, np.float64)
+        self.pmin = np.empty(self.n, np.float64)  # the blend's log-alpha cut-off, -log(255 opacity)
         if self.n:
             _activate(
                 np.ascontiguousarray(scene.scales, np.float32),
@@ -73,6 +74,7 @@ class PreparedScene:
                 self.cov3d,
                 self.opacity,
                 self.max_scale,
+                self.pmin,
             )
 
     def __len__(self) -> int:
@@ -89,7 +91,7 @@ def prepare(scene: GaussianScene | PreparedScene) -> PreparedScene:
 
 
 @njit(parallel=True, cache=True)
-def _activate(log_scales, quats, logit, cov_out, opac_out, smax_out):
+def _activate(log_scales, quats, logit, cov_out, opac_out, smax_out, pmin_out):
     for i in prange(log_scales.shape[0]):
         sx = math.exp(2.0 * np.float64(log_scales[i, 0]))
         sy = math.exp(2.0 * np.float64(log_scales[i, 1]))
@@ -118,6 +120,7 @@ def _activate(log_scales, quats, logit, cov_out, opac_out, smax_out):
         cov_out[i, 5] = r20 * r20 * sx + r21 * r21 * sy + r22 * r22 * sz
         opac_out[i] = 1.0 / (1.0 + math.exp(-np.float64(logit[i])))
         smax_out[i] = math.sqrt(max(sx, max(sy, sz)))
+        pmin_out[i] = -math.log(255.0 * opac_out[i]) - _PMIN_MARGIN  # the blend skips power < pmin
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -189,7 +192,7 @@ def _radix_argsort(keys):
 
 
 @njit(cache=True, error_model="numpy")
-def _splat(j, i, pos, cov, opac, sh, degree, cam, rec):
+def _splat(j, i, pos, cov, opac, pmins, sh, degree, cam, rec):
     """Write the record of Gaussian i into rec[j]; False (and an empty rect) when it cannot be seen."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7], cam[8]
     t0, t1, t2 = cam[9], cam[10], cam[11]
@@ -237,7 +240,7 @@ def _splat(j, i, pos, cov, opac, sh, degree, cam, rec):
     lam1 = mid + math.sqrt(max(0.1, mid * mid - det))
     r = math.ceil(3.0 * math.sqrt(lam1))
     o = opac[i]
-    pmin = -math.log(255.0 * o) - _PMIN_MARGIN  # the blend skips power < pmin
+    pmin = pmins[i]
     kq = -2.0 * pmin  # Q = -2 power <= kq on the support
     # bounding box of that ellipse (half-widths sqrt(kq * cov_xx), sqrt(kq * cov_yy)), inside the 3-sigma box
     ex = min(r, math.sqrt(kq * ca) * (1.0 + 1e-4) + 1e-3)
@@ -345,7 +348,7 @@ _MASK_TILES = 63  # boxes of up to this many tiles keep their hit set as a bit m
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def _project(vis, rank, pos, cov, opac, sh, degree, cam, ntx, nty, nch, rec, tinfo):
+def _project(vis, rank, pos, cov, opac, pmins, sh, degree, cam, ntx, nty, nch, rec, tinfo):
     """Records rec[j] for Gaussians vis[j] (input order), each splat's tile box and tile-hit mask in tinfo[j],
     and counts[c, d, tile]: hits from input chunk c among the splats of depth chunk d."""
     m = vis.shape[0]
@@ -354,7 +357,7 @@ def _project(vis, rank, pos, cov, opac, sh, degree, cam, ntx, nty, nch, rec, tin
     counts = np.zeros((nch, nch, ntiles), np.int32)
     for c in prange(nch):
         for j in range(c * step, min(m, (c + 1) * step)):
-            if not _splat(j, vis[j], pos, cov, opac, sh, degree, cam, rec):
+            if not _splat(j, vis[j], pos, cov, opac, pmins, sh, degree, cam, rec):
                 tinfo[j, 0] = -1
                 continue
             d = rank[j] // step
@@ -659,7 +662,7 @@ def _render(scene, cam, features, ids, timings, want_weights):
     nty = (H + TILE - 1) // TILE
     rec = np.empty((m, _NREC), np.float32)
     tinfo = np.empty((m, 2), np.int64)
-    counts = _project(vis, rank, ps.positions, ps.cov3d, ps.opacity, ps.sh, ps.sh_degree, camv, ntx, nty,
+    counts = _project(vis, rank, ps.positions, ps.cov3d, ps.opacity, ps.pmin, ps.sh, ps.sh_degree, camv, ntx, nty,
                       nchunks, rec, tinfo)
     t_proj = clock()
 
