@@ -26,10 +26,7 @@ test: venv
 	$(PY) -m pytest -q
 
 demo: venv
-	$(VENV)/bin/qg synth city --gaussians $(DEMO_GAUSSIANS) --seed 0 --out $(DEMO_DIR)/city
-	$(VENV)/bin/qg render $(DEMO_DIR)/city/scene.ply --cameras $(DEMO_DIR)/city/cameras.json \
-		--out $(DEMO_DIR)/renders --every 4 --contact-sheet $(DEMO_DIR)/renders.png
-	@echo "demo: scene in $(DEMO_DIR)/city, renders in $(DEMO_DIR)/renders, overview $(DEMO_DIR)/renders.png"
+	$(VENV)/bin/qg demo --out $(DEMO_DIR) --gaussians $(DEMO_GAUSSIANS)
 
 bench: venv
 	$(PY) bench/render.py

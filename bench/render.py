@@ -213,7 +213,13 @@ def main(argv=None) -> int:
     ap.add_argument("--torch", action="store_true", help="also time the torch backend on CPU, once per case")
     ap.add_argument("--out", help="append the markdown table to this file")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--make-city", nargs=2, metavar=("N", "NPZ"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.make_city:
+        sc = city_scene(int(args.make_city[0]))
+        np.savez(args.make_city[1], positions=sc.positions, scales=sc.scales, quats=sc.quats, opacity=sc.opacity,
+                 sh=sc.sh)
+        return 0
     if args.child:
         child(args)
         return 0
@@ -224,11 +230,10 @@ def main(argv=None) -> int:
             cases = [(Path(args.scene).name, args.scene)]
         else:
             cases = []
-            for n in args.sizes:
-                t = time.perf_counter()
-                sc = city_scene(n)
+            for n in args.sizes:  # generated in a child too, so this driver stays small (ru_maxrss is inherited)
                 path = os.path.join(tmp, f"city_{n}.npz")
-                np.savez(path, positions=sc.positions, scales=sc.scales, quats=sc.quats, opacity=sc.opacity, sh=sc.sh)
+                t = time.perf_counter()
+                subprocess.run([sys.executable, __file__, "--make-city", str(n), path], check=True)
                 print(f"# city {n:,}: generated in {time.perf_counter() - t:.1f} s", flush=True)
                 cases.append((f"city {n:.0e}", path))
         for name, path in cases:

@@ -33,13 +33,14 @@ def contact_sheet(images: list[np.ndarray], labels: list[str], *, thumb: int = 2
     cols = cols or min(len(images), max(1, math.ceil(math.sqrt(len(images)))))
     rows = math.ceil(len(images) / cols)
     cap = 14
-    sheet = Image.new("RGB", (cols * thumb, rows * (thumb + cap)), (32, 32, 32))
+    cell_h = max(1, max(min(thumb, round(thumb * im.shape[0] / im.shape[1])) for im in images))
+    sheet = Image.new("RGB", (cols * thumb, rows * (cell_h + cap)), (32, 32, 32))
     draw = ImageDraw.Draw(sheet)
     for k, (img, label) in enumerate(zip(images, labels)):
         arr = img if img.dtype == np.uint8 else to_uint8(img)
         im = Image.fromarray(arr)
-        im.thumbnail((thumb, thumb))
-        x, y = (k % cols) * thumb, (k // cols) * (thumb + cap)
+        im.thumbnail((thumb, cell_h))
+        x, y = (k % cols) * thumb, (k // cols) * (cell_h + cap)
         sheet.paste(im, (x + (thumb - im.width) // 2, y + cap))
         draw.text((x + 3, y + 1), label[:40], fill=(230, 230, 230))
     return np.asarray(sheet)
