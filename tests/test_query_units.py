@@ -82,3 +82,19 @@ def test_completion_adds_hidden_gaussians_inside_the_hull_but_not_contradicted_o
     assert not np.isin(ground_ids, got).any()
     assert contradicted(np.array([ground_ids[0], 0]), votes).tolist() == [True, False]
     assert hull_members(np.empty((0, 3)), pos).sum() == 0
+
+
+def test_cached_votes_equal_plain_votes():
+    from qg_dist.cameras.model import Camera
+    from qg_dist.query.lift import view_votes_cached
+    from qg_dist.query.views import RenderedView
+
+    rng = np.random.default_rng(0)
+    max_id = rng.integers(-1, 50, (30, 40))
+    view = RenderedView(1, Camera.look_at("a", (0, -5, 0), (0, 0, 0), width=40, height=30), np.zeros((30, 40, 3)),
+                        max_id, np.zeros((30, 40), np.float32))
+    for k in range(3):
+        mask = rng.random((30, 40)) < 0.3
+        a, b = view_votes(max_id, mask), view_votes_cached(view, mask)
+        for f in ("ids", "inside", "outside"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))

@@ -15,7 +15,8 @@ from qg_dist.config import QueryConfig
 from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, single_hdbscan
 from qg_dist.query.complete import complete_instance
 from qg_dist.query.fusion import fuse_views
-from qg_dist.query.lift import Votes, merge_votes, view_votes
+from qg_dist.query.lift import Votes, merge_votes, view_votes_cached
+from qg_dist.query.positions import as_positions
 from qg_dist.query.views import RenderedView
 from qg_dist.segment.base import SegView
 
@@ -26,8 +27,9 @@ class Instance3D:
     ids: np.ndarray  # [n] int64 sorted, input vertex order
     score: float  # share of all mask pixels won by the instance's Gaussians
 
-    def centroid(self, positions: np.ndarray) -> np.ndarray:
-        return positions[self.ids].astype(np.float64).mean(axis=0)
+    def centroid(self, positions) -> np.ndarray:
+        """positions: an [N, 3] array or a positions source (qg_dist/query/positions.py)."""
+        return as_positions(positions).take(self.ids).astype(np.float64).mean(axis=0)
 
 
 @dataclass
@@ -54,9 +56,11 @@ def _score(ids: np.ndarray, votes: Votes) -> float:
     return float(votes.inside[np.isin(votes.ids, ids)].sum() / total)
 
 
-def run_query(positions: np.ndarray, views: list[RenderedView], text: str, segmenter, cfg: QueryConfig, *,
+def run_query(positions, views: list[RenderedView], text: str, segmenter, cfg: QueryConfig, *,
               multi: bool = False) -> QueryResult:
-    """positions: the scene's centres [N, 3] (row = input vertex id)."""
+    """positions: the scene's centres, an [N, 3] array (row = input vertex id) or a positions source
+    (ArrayPositions / StorePositions, qg_dist/query/positions.py: a store is read tile by tile)."""
+    positions = as_positions(positions)
     t = {}
     t0 = time.perf_counter()
     segs = segmenter.segment([SegView(v.name, v.rgb, v.camera, v.index) for v in views], text)
@@ -64,7 +68,7 @@ def run_query(positions: np.ndarray, views: list[RenderedView], text: str, segme
     t["segment"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    per_view = [view_votes(v.max_id, m) for v, m in zip(views, masks)]
+    per_view = [view_votes_cached(v, m) for v, m in zip(views, masks)]
     with_mask = [vv for vv, m in zip(per_view, masks) if m.any()]
     votes = merge_votes(with_mask)
     lifted = [vv.ids[vv.inside > 0] for vv in with_mask]
@@ -79,7 +83,7 @@ def run_query(positions: np.ndarray, views: list[RenderedView], text: str, segme
 
     t0 = time.perf_counter()
     if cfg.fusion:
-        fused = fuse_views([(p, positions[p]) for p in lifted], eta=cfg.eta, reject_cap=cfg.reject_cap,
+        fused = fuse_views([(p, positions.take(p)) for p in lifted], eta=cfg.eta, reject_cap=cfg.reject_cap,
                            max_voxels=cfg.max_voxels).ids
     else:
         fused = np.unique(np.concatenate(lifted)) if lifted else raw[:0]
@@ -87,7 +91,7 @@ def run_query(positions: np.ndarray, views: list[RenderedView], text: str, segme
     t["fusion"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    pts = positions[fused].astype(np.float64)
+    pts = positions.take(fused).astype(np.float64)
     if len(fused) == 0:
         groups = []
     elif multi:

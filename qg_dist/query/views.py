@@ -22,6 +22,18 @@ class RenderedView:
     def name(self) -> str:
         return self.camera.name
 
+    def pixel_ids(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(unique ids [k], valid pixel flat indices [m], inverse [m] into ids), computed once per view and
+        shared by every query of a batch (the per-query vote count is then a bincount, no sort)."""
+        cache = getattr(self, "_pixel_ids", None)
+        if cache is None:
+            flat = self.max_id.ravel()
+            valid = np.flatnonzero(flat >= 0)
+            ids, inv = np.unique(flat[valid], return_inverse=True)
+            cache = (ids.astype(np.int64), valid, inv.ravel())
+            self._pixel_ids = cache
+        return cache
+
 
 def is_held_out(index: int, holdout_every: int) -> bool:
     return holdout_every > 0 and index % holdout_every == 0

@@ -1,0 +1,207 @@
+"""Retrieval quality and speed benchmarks (issue: retrieval pipeline). Writes markdown tables to stdout.
+
+  python bench/query.py quality --gaussians 1e6 --queries 16 --data bench/out/city6
+      mean 2D IoU (held-out views) with clean and degraded masks, per stage (raw lifting -> purity -> fusion
+      -> clustering -> completion), the clustering ablation and the paper's robustness study.
+  python bench/query.py speed --gaussians 1e5 --data bench/out/indoor5
+      cold `qg query` (new process) on an indoor scene, 24 views at 512x512, and `qg batch` of 20 queries.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from qg_dist.cameras.inria_json import read_cameras_json  # noqa: E402
+from qg_dist.cli.demo import pick_queries  # noqa: E402
+from qg_dist.config import QueryConfig  # noqa: E402
+from qg_dist.evaluate.metrics import iou_2d  # noqa: E402
+from qg_dist.query.pipeline import run_query  # noqa: E402
+from qg_dist.query.views import is_held_out, query_view_indices, render_views  # noqa: E402
+from qg_dist.scene.io import load_scene  # noqa: E402
+from qg_dist.scene.labels import read_instances, read_labels  # noqa: E402
+from qg_dist.segment.annotations import AnnotationSegmenter, match_instances  # noqa: E402
+from qg_dist.segment.base import SegView  # noqa: E402
+from qg_dist.segment.degrade import Degradation  # noqa: E402
+
+DEGRADED = Degradation(dilate=4, drop=0.2, blobs=2, seed=0)
+
+
+def machine() -> str:
+    cpu = ""
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{platform.machine()}, {os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, {time.strftime('%Y-%m-%d')}"
+
+
+def ensure_scene(kind: str, n: int, data: Path, **kw) -> Path:
+    if not (data / "instances.json").is_file():
+        from qg_dist.synth.build import synth_scene
+
+        synth_scene(kind, n, 0, data, progress=True, **kw)
+    return data
+
+
+def quality(args) -> None:
+    data = ensure_scene("city", int(args.gaussians), Path(args.data))
+    scene = load_scene(data / "scene.ply")
+    labels = read_labels(data / "labels.npy", len(scene))
+    _, inst = read_instances(data / "instances.json")
+    cams = read_cameras_json(data / "cameras.json")
+    queries = pick_queries([dataclasses.asdict(i) for i in inst], args.queries)
+    held = [c for i, c in enumerate(cams) if is_held_out(i, 8)]
+    seen = {q: len(match_instances(inst, q)) for q in queries}
+    t0 = time.perf_counter()
+    views = render_views(scene, cams, query_view_indices(len(cams)))
+    t_render = time.perf_counter() - t0
+    seg = AnnotationSegmenter(scene, labels, inst)
+    t0 = time.perf_counter()
+    seg.prepare([SegView(v.name, v.rgb, v.camera, v.index) for v in views], queries)
+    t_prep = time.perf_counter() - t0
+    gts = {q: np.flatnonzero(np.isin(labels, match_instances(inst, q))) for q in queries}
+    print(f"## Retrieval quality: city, {len(scene):,} Gaussians, {len(queries)} queries, {len(views)} query views, "
+          f"{len(held)} held-out views\n")
+    print(f"Machine: {machine()}. Command: `python bench/query.py quality --gaussians {args.gaussians:g} "
+          f"--queries {args.queries}`. Render of the query views {t_render:.1f} s, label render {t_prep:.1f} s.\n")
+    print("Queries: " + ", ".join(f'"{q}"' for q in queries) + "\n")
+
+    def run(deg: Degradation, **over):
+        seg.degradation = deg
+        cfg = dataclasses.replace(QueryConfig(), **over)
+        out = {}
+        t = time.perf_counter()
+        for q in queries:
+            out[q] = run_query(scene.positions, views, q, seg, cfg)
+        return out, (time.perf_counter() - t) / len(queries)
+
+    def ious(sets: dict[str, np.ndarray]) -> dict[str, float]:
+        pairs = [(gts[q], sets[q]) for q in queries]
+        px = iou_2d(scene, held, pairs)
+        return {q: c.iou for q, c in zip(queries, px)}
+
+    def mean(d):
+        v = [x for x in d.values() if not np.isnan(x)]
+        return float(np.mean(v)) if v else float("nan")
+
+    # per-stage table, clean and degraded
+    print("### Gain of each stage (mean 2D IoU over the queries with a held-out view)\n")
+    print("| masks | raw lifting | + purity | + fusion | + clustering | + completion (final) | s/query |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    per_query = {}
+    finals = {}
+    for name, deg in (("clean", Degradation()), ("dilate 4, drop 0.2, blobs 2", DEGRADED)):
+        res, spq = run(deg)
+        cells = []
+        for st in ("lift", "purity", "fusion", "cluster", "completion"):
+            m = ious({q: res[q].stage_ids.get(st, np.empty(0, np.int64)) for q in queries})
+            cells.append(mean(m))
+            if st == "completion":
+                per_query[name] = m
+                finals[name] = res
+        print(f"| {name} | " + " | ".join(f"{c:.3f}" for c in cells) + f" | {spq:.2f} |")
+    print("\n### Per query (final 2D IoU)\n")
+    print("| query | matched instances | GT Gaussians | clean | degraded |")
+    print("|---|---:|---:|---:|---:|")
+    for q in queries:
+        a, b = per_query["clean"][q], per_query["dilate 4, drop 0.2, blobs 2"][q]
+        print(f"| {q} | {seen[q]} | {len(gts[q]):,} | {a:.3f} | {b:.3f} |")
+
+    print("\n### Clustering ablation (degraded masks: dilate 4, drop 0.2, blobs 2; completion on)\n")
+    print("| clustering | mean 2D IoU | mean 3D IoU | mean retrieved Gaussians |")
+    print("|---|---:|---:|---:|")
+    for name, over in (("multi-stage, phase 1 by view quorum (default)", {}),
+                       ("multi-stage, phase 1 largest (paper)", {"phase1_select": "size"}),
+                       ("single HDBSCAN", {"cluster": "hdbscan"}),
+                       ("none", {"cluster": "none"}),
+                       ("multi-stage, no completion", {"completion": False}),
+                       ("multi-stage, no purity filter", {"purity": 0.0})):
+        res, _ = run(DEGRADED, **over)
+        sets = {q: (res[q].instances[0].ids if res[q].instances else np.empty(0, np.int64)) for q in queries}
+        i3 = np.mean([len(np.intersect1d(gts[q], sets[q])) / max(len(np.union1d(gts[q], sets[q])), 1) for q in queries])
+        print(f"| {name} | {mean(ious(sets)):.3f} | {i3:.3f} | {np.mean([len(s) for s in sets.values()]):,.0f} |")
+
+    print("\n### Robustness study (mask degradations; retention relative to clean masks)\n")
+    print("| degradation | mean 2D IoU | IoU retention | mean retrieved Gaussians | point retention |")
+    print("|---|---:|---:|---:|---:|")
+    base_iou, base_pts = None, None
+    for name, deg in (("clean", Degradation()), ("dilate 2", Degradation(dilate=2)), ("dilate 4", Degradation(dilate=4)),
+                      ("dilate 8", Degradation(dilate=8)), ("erode 2", Degradation(erode=2)), ("erode 4", Degradation(erode=4)),
+                      ("drop 0.2", Degradation(drop=0.2)), ("drop 0.4", Degradation(drop=0.4)),
+                      ("blobs 1", Degradation(blobs=1)), ("blobs 2", Degradation(blobs=2)), ("blobs 4", Degradation(blobs=4))):
+        res, _ = run(deg)
+        sets = {q: (res[q].instances[0].ids if res[q].instances else np.empty(0, np.int64)) for q in queries}
+        m, pts = mean(ious(sets)), float(np.mean([len(s) for s in sets.values()]))
+        base_iou, base_pts = (m, pts) if base_iou is None else (base_iou, base_pts)
+        print(f"| {name} | {m:.3f} | {m / base_iou:.3f} | {pts:,.0f} | {pts / base_pts:.3f} |")
+    print(f"\nPeak RSS of the benchmark process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+
+
+def _timed(cmd: list[str]) -> float:
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t
+
+
+def speed(args) -> None:
+    data = Path(args.data)
+    ensure_scene("indoor", int(args.gaussians), data, width=512, height=512, n_cameras=28)
+    cams = read_cameras_json(data / "cameras.json")
+    q_idx = query_view_indices(len(cams), limit=24)
+    if len(q_idx) < 24:
+        raise SystemExit(f"only {len(q_idx)} query views")
+    _, inst = read_instances(data / "instances.json")
+    queries = [i.text for i in inst][:20]
+    qfile = data / "queries20.txt"
+    qfile.write_text("\n".join(queries) + "\n")
+    qg = [str(ROOT / ".venv" / "bin" / "qg")] if (ROOT / ".venv" / "bin" / "qg").exists() else [sys.executable, "-m", "qg_dist.cli.main"]
+    common = ["--views", "24", "--out"]
+    _timed(qg + ["query", str(data / "scene.ply"), queries[0]] + common + [str(data / "warmup")])  # numba cache
+    colds = [_timed(qg + ["query", str(data / "scene.ply"), q] + common + [str(data / f"cold{k}")]) for k, q in enumerate(queries[:3])]
+    batch = _timed(qg + ["batch", str(data / "scene.ply"), "--queries", str(qfile)] + common + [str(data / "batch")])
+    run = json.loads((data / "batch" / "run.json").read_text())
+    w, h = cams[q_idx[0]].width, cams[q_idx[0]].height
+    print(f"## Speed: indoor, {run['n_gaussians']:,} Gaussians, {len(run['query_views'])} views at {w}x{h}\n")
+    print(f"Machine: {machine()}. Command: `python bench/query.py speed --gaussians {args.gaussians:g}`. "
+          "Each figure is the wall time of a fresh `qg` process (imports, numba cache load, scene load, render, "
+          "segment, lift, fuse, cluster, complete, write outputs).\n")
+    print("| run | seconds |")
+    print("|---|---:|")
+    print(f"| cold `qg query` (median of 3 queries) | {np.median(colds):.2f} |")
+    print(f"| `qg batch` of {len(queries)} queries | {batch:.2f} |")
+    print(f"| batch / cold query | {batch / np.median(colds):.2f}x |")
+    print(f"| batch render of the {len(run['query_views'])} views (once) | {run['render_seconds']:.2f} |")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    a = sub.add_parser("quality")
+    a.add_argument("--gaussians", type=float, default=1e6)
+    a.add_argument("--queries", type=int, default=16)
+    a.add_argument("--data", default=str(ROOT / "bench" / "out" / "city6"))
+    a.set_defaults(fn=quality)
+    b = sub.add_parser("speed")
+    b.add_argument("--gaussians", type=float, default=1e5)
+    b.add_argument("--data", default=str(ROOT / "bench" / "out" / "indoor5"))
+    b.set_defaults(fn=speed)
+    args = p.parse_args()
+    args.fn(args)
+
+
+if __name__ == "__main__":
+    main()
