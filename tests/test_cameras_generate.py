@@ -97,3 +97,31 @@ def test_generated_cameras_round_trip_inria_json(tmp_path):
     back = read_cameras_json(tmp_path / "cameras.json")
     for a, b in zip(cams, back):
         assert a.name == b.name and np.allclose(a.R, b.R) and np.allclose(a.t, b.t) and a.fx == b.fx
+
+
+def test_jitter_camera_is_a_small_move_without_roll():
+    from qg_dist.cameras.generate import jitter_camera
+    from qg_dist.cameras.model import Camera
+
+    cam = Camera.look_at("a", (0.0, 0.0, 10.0), (30.0, 5.0, 0.0), width=320, height=200, fov_x_deg=70.0, id=3)
+    j = jitter_camera(cam, right=1.0, lift=0.5, forward=-1.5, yaw_deg=3.0, pitch_deg=2.0, name="b")
+    assert (j.name, j.id, j.width, j.height, j.fx, j.fy) == ("b", 3, 320, 200, cam.fx, cam.fy)
+    R = np.asarray(j.R)
+    assert np.allclose(R @ R.T, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
+    assert abs(R[0, 2]) < 1e-12  # image x axis horizontal: no roll
+    f0 = np.asarray(cam.R)[2]
+    h = f0.copy()
+    h[2] = 0
+    h /= np.linalg.norm(h)
+    r = np.cross(h, [0, 0, 1])
+    assert np.allclose(j.center - cam.center, r * 1.0 + h * -1.5 + [0, 0, 0.5])
+    ang = math.degrees(math.acos(np.clip(R[2] @ f0, -1, 1)))
+    assert 2.0 < ang < math.hypot(3.0, 2.0) + 0.5
+    yaw = math.degrees(math.atan2(R[2, 1], R[2, 0]) - math.atan2(f0[1], f0[0]))
+    assert np.isclose(yaw, -3.0, atol=1e-6)  # positive yaw turns right (clockwise seen from above)
+    assert np.isclose(math.degrees(math.asin(-R[2, 2])) - math.degrees(math.asin(-f0[2])), -2.0, atol=1e-6)
+    t = jitter_camera(cam, toward=(30.0, 20.0, 0.0), max_turn_deg=4.0)
+    assert np.allclose(t.center, cam.center)
+    assert np.isclose(math.degrees(math.acos(np.clip(np.asarray(t.R)[2] @ f0, -1, 1))), 4.0)
+    again = jitter_camera(cam, right=1.0, lift=0.5, forward=-1.5, yaw_deg=3.0, pitch_deg=2.0, name="b")
+    assert np.array_equal(again.R, j.R) and np.array_equal(again.t, j.t)

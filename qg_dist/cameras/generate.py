@@ -19,7 +19,7 @@ import numpy as np
 
 from qg_dist.cameras.model import Camera
 
-__all__ = ["orbit_cameras", "aerial_grid_cameras", "street_cameras", "up_frame"]
+__all__ = ["orbit_cameras", "aerial_grid_cameras", "street_cameras", "up_frame", "jitter_camera"]
 
 
 def up_frame(up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -178,6 +178,58 @@ def street_cameras(bounds_min, bounds_max, n: int | None = None, *, width: int, 
                 rot = np.array([d[0] * math.cos(a) - d[1] * math.sin(a), d[0] * math.sin(a) + d[1] * math.cos(a), 0.0])
                 add(eye, rot)
     return cams
+
+
+def _cross(a, b) -> np.ndarray:  # 3-vectors (np.cross costs ~20 us per call)
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _unit(v) -> np.ndarray:
+    return v / math.sqrt(float(v @ v))
+
+
+def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues: ``v`` rotated by ``angle`` (radians) about the unit vector ``axis``."""
+    c, s = math.cos(angle), math.sin(angle)
+    return v * c + _cross(axis, v) * s + axis * float(axis @ v) * (1 - c)
+
+
+def jitter_camera(cam: Camera, *, right: float = 0.0, lift: float = 0.0, forward: float = 0.0,
+                  yaw_deg: float = 0.0, pitch_deg: float = 0.0, toward=None, max_turn_deg: float = 0.0,
+                  up=(0.0, 0.0, 1.0), name: str | None = None) -> Camera:
+    """A nearby view, as the next frame of a capture along the same trajectory would be: the centre moved
+    ``right`` / ``forward`` (metres, along the camera's heading projected on the plane normal to ``up``) and
+    ``lift`` (along ``up``); the viewing direction turned ``yaw_deg`` about ``up`` (positive: to the right)
+    and ``pitch_deg`` (positive: up); then, with ``toward`` (a world point), turned at most ``max_turn_deg``
+    further towards it. Intrinsics, size and id are kept; the roll is zero (image up = world ``up``, as
+    ``Camera.look_at``). Deterministic; cost O(1)."""
+    u = _unit(np.asarray(up, np.float64))
+    R = np.asarray(cam.R, np.float64)
+    fwd = R[2].copy()
+    h = fwd - float(fwd @ u) * u
+    if float(h @ h) < 1e-12:  # looking along up: the image's right axis gives the heading
+        h = _cross(u, R[0])
+    h = _unit(h)
+    r = _cross(h, u)
+    eye = cam.center + right * r + forward * h + lift * u
+    d = _rotate(fwd, u, -math.radians(yaw_deg))
+    side = _cross(d, u)
+    if float(side @ side) > 1e-18:
+        d = _rotate(d, _unit(side), math.radians(pitch_deg))
+    if toward is not None and max_turn_deg > 0:
+        g = np.asarray(toward, np.float64) - eye
+        if float(g @ g) > 1e-18:
+            g = _unit(g)
+            ax = _cross(d, g)
+            sa = math.sqrt(float(ax @ ax))
+            if sa > 1e-12:
+                d = _rotate(d, ax / sa, min(math.atan2(sa, float(d @ g)), math.radians(max_turn_deg)))
+    d = _unit(d)
+    if abs(float(d @ u)) > 0.999:  # keep the right axis well defined
+        d = _unit(d + 1e-3 * h)
+    rr = _unit(_cross(d, u))
+    Rn = np.stack([rr, _cross(d, rr), d])  # rows: right, down, forward (as Camera.look_at)
+    return Camera(name or cam.name, cam.width, cam.height, cam.fx, cam.fy, Rn, -Rn @ eye, cam.cx, cam.cy, cam.id)
 
 
 def generate_views(kind: str, bounds_min, bounds_max, count: int, *, width: int, height: int,

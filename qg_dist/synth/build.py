@@ -3,9 +3,10 @@
 Pipeline (all decided by (regime, N, seed, SH degree); same inputs -> byte-identical files):
 
 1. layout: patches, instances and their budgets (``layout.finalize``: exactly N Gaussians).
-2. cameras: a candidate pool per regime, a greedy pick of K views maximising instance coverage, targeted
-   views for any instance seen fewer than 4 times, held-out slots (index % 8 == 0) filled so every instance
-   keeps >= 3 query views and gets a held-out view (``synth.visibility``).
+2. cameras (``plan_cameras``): a candidate pool per regime; held-out views (index % 8 == 0) are small
+   perturbations (~1.5 m, a few degrees) of query views, chosen so every instance is clearly seen by one
+   of them and by its source query view; query views: those sources, a greedy pick maximising coverage and
+   targeted views, so every instance has >= 3 (``synth.visibility``).
 3. Gaussians: each patch strip is drawn from its own random stream (keyed by its position in the work
    list) and gets a random 64-bit sort key per Gaussian. The file order is the order of these keys: a
    uniform shuffle with no spatial order left.
@@ -23,6 +24,7 @@ Time: O(N) generation (vectorised numpy per patch strip) + O(N log(N / B)) sorti
 from __future__ import annotations
 
 import dataclasses
+import heapq
 import json
 import math
 import os
@@ -41,7 +43,7 @@ from qg_dist.scene.model import GaussianScene
 from qg_dist.scene.ply_write import PlyWriter, inria_property_names
 from qg_dist.synth.layout import Layout, finalize
 from qg_dist.synth.primitives import logit, sample_patch, to_sh
-from qg_dist.synth.visibility import Scenery, greedy_select, interleave, visibility_matrix, visibility_report
+from qg_dist.synth.visibility import HELDOUT_EVERY, Scenery, greedy_select, visibility_matrix, visibility_report
 from qg_dist.util.atomic import atomic_path, atomic_write_text
 
 KINDS = ("city", "indoor")
@@ -71,10 +73,18 @@ class SynthPlan:
     def scene_name(self) -> str:
         return f"synth-{self.kind}-n{self.n}-seed{self.seed}"
 
+    def view_counts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per instance: query views and held-out views (index % 8 == 0) that clearly see it."""
+        h = np.arange(self.visibility.shape[0]) % HELDOUT_EVERY == 0
+        return self.visibility[~h].sum(axis=0), self.visibility[h].sum(axis=0)
+
     def instances_json(self) -> dict:
+        """attributes gain "views" (query views that clearly see the instance) and "heldout_views"."""
+        qv, hv = self.view_counts()
         return {"scene": self.scene_name, "instances": [
-            {"id": int(i.id), "category": i.category, "text": i.text, "attributes": i.attributes, "count": int(i.count)}
-            for i in self.layout.instances]}
+            {"id": int(i.id), "category": i.category, "text": i.text,
+             "attributes": {**i.attributes, "views": int(qv[n]), "heldout_views": int(hv[n])}, "count": int(i.count)}
+            for n, i in enumerate(self.layout.instances)]}
 
 
 def record_dtype(sh_degree: int) -> np.dtype:
@@ -131,31 +141,151 @@ def _targeted(scn: Scenery, i: int, width: int, height: int, ok, min_dist: float
     return out
 
 
-def plan_cameras(L: Layout, pool: list[Camera], k: int, width: int, height: int) -> tuple[list, np.ndarray, dict]:
-    """Pick about ``k`` cameras so every instance is clearly visible in >= 3 query views and, where the slots
-    allow, in a held-out view (index % 8 == 0).
+# Held-out views are small perturbations of query views, like the interleaved frames of a real capture.
+# (right, lift, forward) in units of HELDOUT_STEP metres, yaw (to the right) and pitch (up) in degrees.
+# PRIMARY (a step back, tilted up a little) is tried for every candidate source view, the others only for
+# instances still without a held-out view; TOWARD steps, then turns at most MAX_TURN_DEG to one instance.
+HELDOUT_STEP = {"city": 1.5, "indoor": 0.3}
+PRIMARY = (0.0, 0.0, -1.0, 0.0, 2.0)
+JITTERS = ((1.0, 0.2, 0.0, -2.0, 1.0), (-1.0, 0.2, 0.0, 2.0, 1.0), (0.0, 0.0, 1.0, 0.0, -2.0),
+           (0.6, -0.2, 0.6, 3.0, -1.0), (-0.6, -0.2, 0.6, -3.0, -1.0))
+TOWARD = ((0.5, 0.0, 0.8), (-0.5, 0.0, 0.8), (0.0, 0.0, 0.4))
+MAX_TURN_DEG = 4.0
+LAZY_BATCH = 64  # perturbations evaluated together in the lazy greedy cover
 
-    1. held-out first: ceil(k / 8) pool views by greedy max coverage (want 1 view per instance);
-    2. query views: k - that many, greedy with want = 4;
-    3. targeted close views (8 azimuths x 2 elevations around the instance) for instances with < 3 query views;
-    4. the held-out slots the extra views opened go to views of instances without a held-out view yet (pool
-       first, then targeted); then pool views keep exactly one held-out view per 8. Held-out coverage is
-       best effort (``report["without_heldout_view"]``): with 1 view in 8 held out, small objects seen by few
-       views cannot all get one without many more cameras.
+
+def plan_cameras(L: Layout, pool: list[Camera], k: int, width: int, height: int) -> tuple[list, np.ndarray, dict]:
+    """Pick cameras (about ``k``, more where the held-out views need them) so every instance is clearly
+    visible in >= 3 query views and in >= 1 held-out view (index % 8 == 0) that is a small perturbation of a
+    query view which sees it too: held-out views look like query views, as in a real capture.
+
+    1. held-out views are never plain pool views: each is a view moved by about HELDOUT_STEP (1.5 m in the
+       city, 0.3 m indoors) and turned a few degrees (``PRIMARY``, ``JITTERS``, ``TOWARD``). It *serves*
+       instance i when both it and its source view see i. Set cover of the instances by served sets: lazy
+       greedy over the ``PRIMARY`` perturbations of all pool views (a source's own visibility row bounds
+       what its perturbation serves, so few are evaluated), then greedy over every perturbation of the pool
+       views that see an instance still unserved, then reverse delete of redundant ones. Sources become
+       query views;
+    2. query views: the sources, pool views by greedy max coverage (want = 4) up to k - ceil(k / 8),
+       targeted close views (8 azimuths x 2 elevations around the instance) for instances with < 3 query
+       views; an instance no pool perturbation serves gets a targeted query view and a perturbation of it;
+    3. slots: H held-out views need ceil(Q / 7) <= H <= Q // 7 + 1 for Q query views: more pool views become
+       query views while H is too large (greedy want = 6), perturbations of query views fill held-out slots
+       while H is too small (greedy on served sets, want = 2);
+    4. order: held-out view m at index 8m, right after it its source query view (unless already placed),
+       then the next query views in selection order.
+    An instance no camera can see clearly at all (say an 8 cm apple in 160-px-wide views) stays without
+    views: ``report["without_heldout_view"]`` / ``["below_3_views"]`` count those.
+    With 1 view in 8 held out, C >= 8 (H - 1) + 1 cameras for a cover of size H: in the city the cover, not
+    ``k``, sets the camera count (about 8 per held-out view).
     Returns (cameras in final order, visibility [C, I], report)."""
+    from qg_dist.cameras.generate import jitter_camera
+
     scn = _scenery(L)
     ok = _eye_ok(L, scn)
     pool = [c for c in pool if ok(c.center)]
     vis = visibility_matrix(pool, scn)
     C, I = vis.shape
     min_dist = 0.5 if L.scene == "indoor" else 6.0
-    H = greedy_select(vis, -(-k // 8), want=1)
+    step = HELDOUT_STEP.get(L.scene, 1.0)
+
+    def jitter(src: Camera, key) -> Camera | None:
+        kind, p, inst = key
+        if kind == "t":
+            r, u, f = TOWARD[p]
+            cam = jitter_camera(src, right=r * step, lift=u * step, forward=f * step, toward=scn.ic[inst],
+                                max_turn_deg=MAX_TURN_DEG, name="heldout")
+        else:
+            r, u, f, yaw, pitch = PRIMARY if kind == "p" else JITTERS[p]
+            cam = jitter_camera(src, right=r * step, lift=u * step, forward=f * step, yaw_deg=yaw,
+                                pitch_deg=pitch, name="heldout")
+        return cam if ok(cam.center) else None
+
+    def evaluate(specs):
+        """specs: [(source camera, source visibility row, key)] -> (perturbed cameras, None where outside
+        the scene; served rows [len(specs), I] bool)."""
+        cams = [jitter(cam, key) for cam, _, key in specs]
+        good = [n for n, c in enumerate(cams) if c is not None]
+        srv = np.zeros((len(specs), I), bool)
+        if good:
+            srv[good] = visibility_matrix([cams[n] for n in good], scn) & np.stack([specs[n][1] for n in good])
+        return cams, srv
+
+    PKEY = ("p", 0, 0)
+    held: list[list] = []  # [camera, source tag ("pool", c) / ("query", j), key, served row]
+    served = np.zeros(I, np.int64)  # held-out views serving each instance
+
+    def add_held(cam, tag, key, srow):
+        nonlocal served
+        held.append([cam, tag, key, srow])
+        served = served + srow
+
+    # 1. held-out cover by perturbations of pool views
+    heap = [(-int(n), c) for c, n in enumerate(vis.sum(axis=1)) if n]
+    heapq.heapify(heap)
+    evaluated: dict[int, tuple] = {}
+    while heap and (served == 0).any():
+        neg, c = heapq.heappop(heap)
+        if c not in evaluated:  # refresh its bound; evaluate it and the next unevaluated ones together
+            bound = int(np.count_nonzero(vis[c] & (served == 0)))
+            if bound < -neg:
+                if bound:
+                    heapq.heappush(heap, (-bound, c))
+                continue
+            batch, back = [c], []
+            while heap and len(batch) < LAZY_BATCH:
+                e = heapq.heappop(heap)
+                (back if e[1] in evaluated else batch).append(e if e[1] in evaluated else e[1])
+            for e in back:
+                heapq.heappush(heap, e)
+            cams, srv = evaluate([(pool[b], vis[b], PKEY) for b in batch])
+            for n, b in enumerate(batch):
+                evaluated[b] = (cams[n], srv[n])
+                if n:
+                    g = int(np.count_nonzero(srv[n] & (served == 0))) if cams[n] is not None else 0
+                    if g:
+                        heapq.heappush(heap, (-g, b))
+        cam, srow = evaluated[c]
+        gain = int(np.count_nonzero(srow & (served == 0))) if cam is not None else 0
+        if gain == 0:
+            continue
+        if heap and gain < -heap[0][0]:
+            heapq.heappush(heap, (-gain, c))
+            continue
+        add_held(cam, ("pool", c), PKEY, srow)
+    n_eval = len(evaluated)
+    del evaluated, heap
+    missing = np.flatnonzero(served == 0)
+    if len(missing):
+        specs = {}
+        for i in missing:
+            for c in np.flatnonzero(vis[:, i]):
+                for p in range(len(TOWARD)):
+                    specs[(int(c), ("t", p, int(i)))] = None
+                for p in range(len(JITTERS)):
+                    specs[(int(c), ("j", p, 0))] = None
+        specs = list(specs)
+        cams, srv = evaluate([(pool[c], vis[c], key) for c, key in specs])
+        for n in greedy_select(srv, len(specs), want=1, have=served, fill=False):
+            add_held(cams[n], ("pool", specs[n][0]), specs[n][1], srv[n])
+    for n in range(len(held) - 1, -1, -1):  # reverse delete: all it serves is served by others too
+        if not (served[held[n][3]] < 2).any():
+            served = served - held[n][3]
+            del held[n]
+    # 2. query views: the sources, then greedy from the pool, then targeted views
     free = np.ones(C, bool)
-    free[H] = False
-    Q = greedy_select(vis, max(0, k - len(H)), want=4, allowed=free)
+    Q: list[int] = []
+    for h in held:
+        if free[h[1][1]]:
+            free[h[1][1]] = False
+            Q.append(h[1][1])
+    have = vis[Q].sum(axis=0) if Q else np.zeros(I, np.int64)
+    Q += greedy_select(vis, max(0, k - -(-k // 8) - len(Q)), want=4, allowed=free, have=have)
     free[Q] = False
-    hcams, hrows = [pool[i] for i in H], [vis[i] for i in H]
-    qcams, qrows = [pool[i] for i in Q], [vis[i] for i in Q]
+    qidx = {c: j for j, c in enumerate(Q)}
+    for h in held:
+        h[1] = ("query", qidx[h[1][1]])
+    qcams, qrows = [pool[c] for c in Q], [vis[c] for c in Q]
     cache: dict[int, list] = {}
 
     def targeted(i: int):
@@ -168,72 +298,102 @@ def plan_cameras(L: Layout, pool: list[Camera], k: int, width: int, height: int)
 
     n_target = 0
     hq = np.sum(qrows, axis=0) if qrows else np.zeros(I, np.int64)
-    for i in np.flatnonzero(hq < 3):
-        t = targeted(int(i))
-        while hq[i] < 3 and t:
-            cam, row = t.pop(0)
-            qcams.append(cam)
-            qrows.append(row)
-            hq = hq + row
-            n_target += 1
-    hh = np.sum(hrows, axis=0) if hrows else np.zeros(I, np.int64)
 
-    def add_held(cam, row):
-        nonlocal hh
-        hcams.append(cam)
-        hrows.append(row)
-        hh = hh + row
-
-    def free_slot() -> bool:
-        return -(-(len(qcams) + len(hcams)) // 8) > len(hcams)
-
-    # slots opened by the targeted query views go first to pool views covering instances without a
-    # held-out view, then to targeted views of such instances
-    while free_slot() and free.any() and (hh == 0).any():
-        c = greedy_select(vis, 1, want=1, allowed=free, have=hh, fill=False)
-        if not c:
-            break
-        free[c[0]] = False
-        add_held(pool[c[0]], vis[c[0]])
-    for i in np.flatnonzero(hh == 0):
-        if not free_slot():
-            break
-        if hh[i]:
-            continue
-        t = targeted(int(i))
-        if t:
-            add_held(*t.pop(0))
-            n_target += 1
-    # balance: one held-out view per 8 (ceil)
-    while -(-(len(qcams) + len(hcams)) // 8) > len(hcams) and free.any():
-        c = greedy_select(vis, 1, want=2, allowed=free, have=hh)[0]
-        free[c] = False
-        add_held(pool[c], vis[c])
-    while -(-(len(qcams) + len(hcams)) // 8) < len(hcams):
-        if free.any():
-            c = greedy_select(vis, 1, want=6, allowed=free, have=hq)[0]
-            free[c] = False
-            cam, row = pool[c], vis[c]
-        else:
-            spare = [(i, v) for i, v in cache.items() if v]
-            if not spare:
-                break
-            cam, row = spare[0][1].pop(0)
-            n_target += 1
+    def add_query(cam, row, is_targeted: bool):
+        nonlocal hq, n_target
         qcams.append(cam)
         qrows.append(row)
         hq = hq + row
-    cams = qcams + hcams
-    V = np.stack(qrows + hrows) if cams else np.zeros((0, I), bool)
-    order = interleave(list(range(len(qcams))), list(range(len(qcams), len(cams))))
-    final = []
-    for pos, j in enumerate(order):
-        kind = cams[j].name.rsplit("_", 1)[0].split("_")[0]
-        final.append(dataclasses.replace(cams[j], name=f"{pos:04d}_{kind}", id=pos))
-    Vf = V[order]
+        n_target += int(is_targeted)
+
+    for i in np.flatnonzero(hq < 3):
+        t = targeted(int(i))
+        while hq[i] < 3 and t:
+            add_query(*t.pop(0), True)
+    keys = [("t", p, 0) for p in range(len(TOWARD))] + [PKEY] + [("j", p, 0) for p in range(len(JITTERS))]
+    for i in np.flatnonzero(served == 0):  # last resort: a targeted query view and a perturbation of it
+        if served[i]:
+            continue
+        t = targeted(int(i))
+        for n, (cam, row) in enumerate(t):
+            ks = [(kk[0], kk[1], int(i)) if kk[0] == "t" else kk for kk in keys]
+            cams, srv = evaluate([(cam, row, kk) for kk in ks])
+            hit = np.flatnonzero(srv[:, i])
+            if len(hit):
+                add_query(cam, row, True)
+                add_held(cams[hit[0]], ("query", len(qcams) - 1), ks[hit[0]], srv[hit[0]])
+                del t[n]
+                break
+    # 3. slots: ceil(Q / 7) <= H <= Q // 7 + 1
+    grow = 7 * (len(held) - 1) - len(qcams)
+    if grow > 0:
+        add = greedy_select(vis, grow, want=6, allowed=free, have=hq)
+        free[add] = False
+        for c in add:
+            add_query(pool[c], vis[c], False)
+        for cam, row in [t for v in cache.values() for t in v][:max(0, grow - len(add))]:
+            add_query(cam, row, True)
+    used = {(h[1][1], h[2]) for h in held}
+    for key in [PKEY] + [("j", p, 0) for p in range(len(JITTERS))]:
+        need = -(-len(qcams) // 7) - len(held)
+        if need <= 0:
+            break
+        js = [j for j in range(len(qcams)) if (j, key) not in used]
+        cams, srv = evaluate([(qcams[j], qrows[j], key) for j in js])
+        allowed = np.array([c is not None for c in cams], bool)
+        for n in greedy_select(srv, need, want=2, allowed=allowed, have=served):
+            add_held(cams[n], ("query", js[n]), key, srv[n])
+    # 4. order: held-out view m at 8m, its source query view next, then query views in selection order
+    held.sort(key=lambda h: h[1][1])
+    src_of = [h[1][1] for h in held]
+    sources = set(src_of)
+    placed = np.zeros(len(qcams), bool)
+    plain = [j for j in range(len(qcams)) if j not in sources]
+    order: list[tuple[str, int]] = []
+    pi = si = n_placed = 0
+    for m, j in enumerate(src_of):
+        order.append(("h", m))
+        block = []
+        if not placed[j]:
+            placed[j] = True
+            block.append(j)
+        while len(block) < 7 and n_placed + len(block) < len(qcams):
+            while pi < len(plain) and placed[plain[pi]]:
+                pi += 1
+            if pi < len(plain):
+                nxt = plain[pi]
+            else:
+                while placed[src_of[si]]:
+                    si += 1
+                nxt = src_of[si]
+            placed[nxt] = True
+            block.append(nxt)
+        n_placed += len(block)
+        order += [("q", j) for j in block]
+    order += [("q", int(j)) for j in np.flatnonzero(~placed)]  # only when the slots could not be balanced
+    final, rows, offs, turns = [], [], [], []
+    hv = visibility_matrix([h[0] for h in held], scn) if held else np.zeros((0, I), bool)
+    for pos, (kind, j) in enumerate(order):
+        if kind == "h":
+            cam, row, src = held[j][0], hv[j], qcams[held[j][1][1]]
+            name = "heldout"
+            offs.append(float(np.linalg.norm(cam.center - src.center)))
+            cosang = float(np.asarray(cam.R)[2] @ np.asarray(src.R)[2])
+            turns.append(math.degrees(math.acos(max(-1.0, min(1.0, cosang)))))
+        else:
+            cam, row = qcams[j], qrows[j]
+            name = cam.name.rsplit("_", 1)[0].split("_")[0]
+        final.append(dataclasses.replace(cam, name=f"{pos:04d}_{name}", id=pos))
+        rows.append(row)
+    Vf = np.stack(rows) if rows else np.zeros((0, I), bool)
     rep = visibility_report(Vf)
-    rep["targeted_views"] = n_target
-    rep["pool"] = len(pool)
+    hpos = np.arange(len(final)) % HELDOUT_EVERY == 0
+    rep.update(targeted_views=n_target, pool=len(pool), heldout_cameras=len(held), perturbations_evaluated=n_eval,
+               heldout_aligned=bool(len(order) == len(final)
+                                    and all((kd == "h") == h for (kd, _), h in zip(order, hpos))),
+               without_close_heldout=int(np.count_nonzero(served == 0)),
+               heldout_max_offset_m=round(max(offs), 3) if offs else 0.0,
+               heldout_max_turn_deg=round(max(turns), 2) if turns else 0.0)
     return final, Vf, rep
 
 

@@ -8,10 +8,11 @@ along a segment from the camera that no occluder box (buildings, buses, tree cro
 other than its own crosses.
 
 Camera selection (``greedy_select``): lazy greedy (submodular) picks maximising sum_i min(views_i, want);
-``synth.build.plan_cameras`` uses it first for the held-out views of the evaluation protocol (index % 8 == 0),
-then for the query views.
+``synth.build.plan_cameras`` uses it for the query views and for the held-out views of the evaluation
+protocol (index % 8 == 0), which are perturbations of query views.
 
-Cost: O(C * I) projections plus O(candidate pairs * 5 * occluders near the segment), in numba.
+Cost: O(C * I) projections plus O(candidate pairs * 5 * occluders near the segment), in numba (threads
+from SERIAL_BELOW cameras on; below that one thread, which starts in microseconds instead of milliseconds).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import numpy as np
 from qg_dist.cameras.model import Camera
 
 HELDOUT_EVERY = 8
+SERIAL_BELOW = 8  # fewer cameras than this: the one-thread kernel
 
 
 def _cam_arrays(cams: list[Camera]):
@@ -66,83 +68,105 @@ def _segment_hits_box(p0, p1, c, h, cy, sy):
     return True
 
 
-@numba.njit(parallel=True, cache=True)
-def _visibility_kernel(R, t, intr, ic, ih, iyaw, oc, oh, oyaw, oown, orad, order_x, ox_sorted, min_px, margin,
-                       out):
-    C = R.shape[0]
-    I = ic.shape[0]
-    O = oc.shape[0]
+@numba.njit(cache=True)
+def _kernel_consts(orad):
     rmax = 0.0
-    for o in range(O):
+    for o in range(orad.shape[0]):
         if orad[o] > rmax:
             rmax = orad[o]
     offs = np.array([[0.0, 0.0, 0.0], [0.35, 0.0, 0.2], [-0.35, 0.0, 0.2], [0.0, 0.35, -0.3],
                      [0.0, -0.35, -0.3]])
-    for cam in numba.prange(C):
-        fx, fy, cx, cy, W, H = intr[cam, 0], intr[cam, 1], intr[cam, 2], intr[cam, 3], intr[cam, 4], intr[cam, 5]
-        eye = np.zeros(3)
+    return rmax, offs
+
+
+@numba.njit(cache=True)
+def _visibility_camera(cam, R, t, intr, ic, ih, iyaw, oc, oh, oyaw, oown, orad, order_x, ox_sorted, min_px, margin,
+                       rmax, offs, out):
+    I = ic.shape[0]
+    fx, fy, cx, cy, W, H = intr[cam, 0], intr[cam, 1], intr[cam, 2], intr[cam, 3], intr[cam, 4], intr[cam, 5]
+    eye = np.zeros(3)
+    for a in range(3):
+        eye[a] = -(R[cam, 0, a] * t[cam, 0] + R[cam, 1, a] * t[cam, 1] + R[cam, 2, a] * t[cam, 2])
+    p = np.zeros(3)
+    q = np.zeros(3)
+    for i in range(I):
         for a in range(3):
-            eye[a] = -(R[cam, 0, a] * t[cam, 0] + R[cam, 1, a] * t[cam, 1] + R[cam, 2, a] * t[cam, 2])
-        p = np.zeros(3)
-        q = np.zeros(3)
-        for i in range(I):
-            for a in range(3):
-                p[a] = R[cam, a, 0] * ic[i, 0] + R[cam, a, 1] * ic[i, 1] + R[cam, a, 2] * ic[i, 2] + t[cam, a]
-            z = p[2]
-            if z <= 0.2:
+            p[a] = R[cam, a, 0] * ic[i, 0] + R[cam, a, 1] * ic[i, 1] + R[cam, a, 2] * ic[i, 2] + t[cam, a]
+        z = p[2]
+        if z <= 0.2:
+            continue
+        h0, h1, h2 = ih[i, 0], ih[i, 1], ih[i, 2]
+        big = max(h0, max(h1, h2))
+        small = min(h0, min(h1, h2))
+        mid = h0 + h1 + h2 - big - small
+        reff = math.sqrt(big * mid)
+        if fx * reff / z < min_px:
+            continue
+        ci, si = math.cos(iyaw[i]), math.sin(iyaw[i])
+        # camera inside (or nearly inside) the instance box: not a usable view
+        lx = ci * (eye[0] - ic[i, 0]) + si * (eye[1] - ic[i, 1])
+        ly = -si * (eye[0] - ic[i, 0]) + ci * (eye[1] - ic[i, 1])
+        lz = eye[2] - ic[i, 2]
+        if abs(lx) < h0 * 1.05 and abs(ly) < h1 * 1.05 and abs(lz) < h2 * 1.05:
+            continue
+        nfree = 0
+        for s in range(5):
+            ox_ = offs[s, 0] * h0 * 2
+            oy_ = offs[s, 1] * h1 * 2
+            q[0] = ic[i, 0] + ci * ox_ - si * oy_
+            q[1] = ic[i, 1] + si * ox_ + ci * oy_
+            q[2] = ic[i, 2] + offs[s, 2] * h2 * 2
+            zq = R[cam, 2, 0] * q[0] + R[cam, 2, 1] * q[1] + R[cam, 2, 2] * q[2] + t[cam, 2]
+            if zq <= 0.2:
                 continue
-            h0, h1, h2 = ih[i, 0], ih[i, 1], ih[i, 2]
-            big = max(h0, max(h1, h2))
-            small = min(h0, min(h1, h2))
-            mid = h0 + h1 + h2 - big - small
-            reff = math.sqrt(big * mid)
-            if fx * reff / z < min_px:
+            uq = fx * (R[cam, 0, 0] * q[0] + R[cam, 0, 1] * q[1] + R[cam, 0, 2] * q[2] + t[cam, 0]) / zq + cx
+            vq = fy * (R[cam, 1, 0] * q[0] + R[cam, 1, 1] * q[1] + R[cam, 1, 2] * q[2] + t[cam, 1]) / zq + cy
+            if uq < margin * W or uq > (1 - margin) * W or vq < margin * H or vq > (1 - margin) * H:
                 continue
-            ci, si = math.cos(iyaw[i]), math.sin(iyaw[i])
-            # camera inside (or nearly inside) the instance box: not a usable view
-            lx = ci * (eye[0] - ic[i, 0]) + si * (eye[1] - ic[i, 1])
-            ly = -si * (eye[0] - ic[i, 0]) + ci * (eye[1] - ic[i, 1])
-            lz = eye[2] - ic[i, 2]
-            if abs(lx) < h0 * 1.05 and abs(ly) < h1 * 1.05 and abs(lz) < h2 * 1.05:
-                continue
-            nfree = 0
-            for s in range(5):
-                ox_ = offs[s, 0] * h0 * 2
-                oy_ = offs[s, 1] * h1 * 2
-                q[0] = ic[i, 0] + ci * ox_ - si * oy_
-                q[1] = ic[i, 1] + si * ox_ + ci * oy_
-                q[2] = ic[i, 2] + offs[s, 2] * h2 * 2
-                zq = R[cam, 2, 0] * q[0] + R[cam, 2, 1] * q[1] + R[cam, 2, 2] * q[2] + t[cam, 2]
-                if zq <= 0.2:
+            xlo = min(eye[0], q[0]) - rmax
+            xhi = max(eye[0], q[0]) + rmax
+            ylo = min(eye[1], q[1])
+            yhi = max(eye[1], q[1])
+            k0 = np.searchsorted(ox_sorted, xlo)
+            k1 = np.searchsorted(ox_sorted, xhi, side="right")
+            blocked = False
+            for kk in range(k0, k1):
+                o = order_x[kk]
+                if oown[o] == i:
                     continue
-                uq = fx * (R[cam, 0, 0] * q[0] + R[cam, 0, 1] * q[1] + R[cam, 0, 2] * q[2] + t[cam, 0]) / zq + cx
-                vq = fy * (R[cam, 1, 0] * q[0] + R[cam, 1, 1] * q[1] + R[cam, 1, 2] * q[2] + t[cam, 1]) / zq + cy
-                if uq < margin * W or uq > (1 - margin) * W or vq < margin * H or vq > (1 - margin) * H:
+                if oc[o, 1] + orad[o] < ylo or oc[o, 1] - orad[o] > yhi:
                     continue
-                xlo = min(eye[0], q[0]) - rmax
-                xhi = max(eye[0], q[0]) + rmax
-                ylo = min(eye[1], q[1])
-                yhi = max(eye[1], q[1])
-                k0 = np.searchsorted(ox_sorted, xlo)
-                k1 = np.searchsorted(ox_sorted, xhi, side="right")
-                blocked = False
-                for kk in range(k0, k1):
-                    o = order_x[kk]
-                    if oown[o] == i:
-                        continue
-                    if oc[o, 1] + orad[o] < ylo or oc[o, 1] - orad[o] > yhi:
-                        continue
-                    if oc[o, 0] + orad[o] < min(eye[0], q[0]) or oc[o, 0] - orad[o] > max(eye[0], q[0]):
-                        continue
-                    if _segment_hits_box(eye, q, oc[o], oh[o], math.cos(oyaw[o]), math.sin(oyaw[o])):
-                        blocked = True
-                        break
-                if not blocked:
-                    nfree += 1
-                    if nfree >= 2:
-                        break
-            if nfree >= 2:
-                out[cam, i] = True
+                if oc[o, 0] + orad[o] < min(eye[0], q[0]) or oc[o, 0] - orad[o] > max(eye[0], q[0]):
+                    continue
+                if _segment_hits_box(eye, q, oc[o], oh[o], math.cos(oyaw[o]), math.sin(oyaw[o])):
+                    blocked = True
+                    break
+            if not blocked:
+                nfree += 1
+                if nfree >= 2:
+                    break
+        if nfree >= 2:
+            out[cam, i] = True
+
+
+@numba.njit(parallel=True, cache=True)
+def _visibility_kernel(R, t, intr, ic, ih, iyaw, oc, oh, oyaw, oown, orad, order_x, ox_sorted, min_px, margin,
+                       out):
+    rmax, offs = _kernel_consts(orad)
+    for cam in numba.prange(R.shape[0]):
+        _visibility_camera(cam, R, t, intr, ic, ih, iyaw, oc, oh, oyaw, oown, orad, order_x, ox_sorted, min_px,
+                           margin, rmax, offs, out)
+
+
+@numba.njit(cache=True)
+def _visibility_kernel_serial(R, t, intr, ic, ih, iyaw, oc, oh, oyaw, oown, orad, order_x, ox_sorted, min_px,
+                              margin, out):
+    """Same as ``_visibility_kernel`` on one thread: no thread-pool start-up (a few ms on a busy machine)
+    for the one or two cameras a lazy greedy step evaluates."""
+    rmax, offs = _kernel_consts(orad)
+    for cam in range(R.shape[0]):
+        _visibility_camera(cam, R, t, intr, ic, ih, iyaw, oc, oh, oyaw, oown, orad, order_x, ox_sorted, min_px,
+                           margin, rmax, offs, out)
 
 
 class Scenery:
@@ -183,7 +207,8 @@ def visibility_matrix(cams: list[Camera], scn: Scenery, *, min_px: float = 12.0,
         R, t, intr = _cam_arrays(cams[b:b + batch])
         part = np.zeros((R.shape[0], I), np.bool_)
         if I and R.shape[0]:
-            _visibility_kernel(R, t, intr, scn.ic, scn.ih, scn.iyaw, scn.oc, scn.oh, scn.oyaw, scn.oown,
+            kernel = _visibility_kernel if R.shape[0] >= SERIAL_BELOW else _visibility_kernel_serial
+            kernel(R, t, intr, scn.ic, scn.ih, scn.iyaw, scn.oc, scn.oh, scn.oyaw, scn.oown,
                                scn.orad, scn.order_x, scn.ox_sorted, float(min_px), float(margin), part)
         out[b:b + batch] = part
     return out
