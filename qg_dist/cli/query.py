@@ -14,7 +14,7 @@ def add_query_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cameras", help="Inria cameras.json (default: cameras.json beside the scene, else generated)")
     p.add_argument("--out", required=True, help="output folder: instances.parquet, <query>/instance_<rank>.ply, preview.png")
     p.add_argument("--segmenter", choices=["annotations", "masks", "grounded-sam"])
-    p.add_argument("--labels", help="annotations: labels.npy (default: beside the scene)")
+    p.add_argument("--labels", help="annotations: labels.npy (default: beside the scene; a store carries its own)")
     p.add_argument("--instances", help="annotations: instances.json (default: beside the scene)")
     p.add_argument("--masks", help="masks: folder of <img_name>.png (or <query-slug>/<img_name>.png)")
     p.add_argument("--models", help="grounded-sam: local model folder (or QG_MODELS_DIR)")
@@ -29,25 +29,28 @@ def add_query_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mask-blobs", type=int, metavar="N")
     p.add_argument("--mask-seed", type=int, metavar="S")
     p.add_argument("--backend", choices=["cpu", "torch", "reference"], help="rasterizer backend")
+    p.add_argument("--tile-cache-mb", type=float, default=512, metavar="MB",
+                   help="STORE: most MB of loaded tiles kept between views (default 512; 0: none)")
     add_config_arg(p)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("query", help="retrieve the 3D instance(s) a text describes", description=__doc__)
-    p.add_argument("scene", help="scene file (.ply, compressed .ply, .splat, .spz)")
+    p.add_argument("scene", help="scene file (.ply, compressed .ply, .splat, .spz) or tile store (qg tile)")
     p.add_argument("text", help='what to find, e.g. "red car"')
     add_query_args(p)
     p.set_defaults(run=run_query_cmd)
     b = sub.add_parser("batch", help="many queries on one scene, rendering each view once", description=__doc__)
-    b.add_argument("scene", help="scene file")
+    b.add_argument("scene", help="scene file or tile store")
     b.add_argument("--queries", required=True, help="text file, one query per line (blank lines and # comments skipped)")
     add_query_args(b)
     b.set_defaults(run=run_batch_cmd)
 
 
 def _session(args):
+    from qg_dist.cli.common import open_scene_or_store
     from qg_dist.query.session import QuerySession, default_beside, make_segmenter
-    from qg_dist.scene.io import load_scene
+    from qg_dist.store.reader import TileStore
 
     cfg = resolve_config(
         args,
@@ -59,13 +62,23 @@ def _session(args):
     )
     if args.views is not None and args.views < 1:
         raise QGInputError(None, f"--views must be >= 1, got {args.views}")
-    scene = load_scene(args.scene)
-    cams_path = args.cameras or default_beside(args.scene, "cameras.json")
+    if args.tile_cache_mb < 0:
+        raise QGInputError(None, f"--tile-cache-mb must be >= 0, got {args.tile_cache_mb}")
+    scene = open_scene_or_store(args.scene)
+    is_store = isinstance(scene, TileStore)
+    beside = str(args.scene).rstrip("/")
+    cache = None
+    if is_store:
+        from qg_dist.tiles.cache import TileCache
+
+        cache = TileCache(scene, int(args.tile_cache_mb * (1 << 20)))
+    cams_path = args.cameras or default_beside(beside, "cameras.json")
     cams = load_views(cams_path, scene, cfg.views)
-    seg = make_segmenter(cfg, scene, labels_path=args.labels or default_beside(args.scene, "labels.npy"),
-                         instances_path=args.instances or default_beside(args.scene, "instances.json"),
-                         masks_dir=args.masks, models_dir=args.models)
-    return QuerySession(scene, cams, cfg, seg)
+    labels = args.labels if is_store else (args.labels or default_beside(beside, "labels.npy"))
+    seg = make_segmenter(cfg, scene, labels_path=labels,
+                         instances_path=args.instances or default_beside(beside, "instances.json"),
+                         masks_dir=args.masks, models_dir=args.models, tile_cache=cache)
+    return QuerySession(scene, cams, cfg, seg, tile_cache=cache)
 
 
 def _run(args, queries: list[str]) -> int:

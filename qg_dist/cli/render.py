@@ -1,4 +1,9 @@
-"""``qg render SCENE --cameras CAMS.json --out DIR [--format png|npz]``: images and max-weight maps per view."""
+"""``qg render SCENE --cameras CAMS.json --out DIR [--format png|npz]``: images and max-weight maps per view.
+
+SCENE may be a tile store (``qg tile``): each view is then rendered through its tiles (sort-last, exact
+with ghost copies; tiles outside the view are skipped unread) with at most ``--tile-cache-mb`` of loaded
+tiles kept between views, so memory is bounded by the tile budget, not the scene. Ids in ``max_id`` are
+input vertex ids either way."""
 
 from __future__ import annotations
 
@@ -17,7 +22,7 @@ from qg_dist.util.images import contact_sheet, save_png
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("render", help="render views: PNG images or NPZ with rgb, alpha, depth, max_id, max_weight",
                        description=__doc__)
-    p.add_argument("scene", help="scene file (.ply, compressed .ply, .splat, .spz)")
+    p.add_argument("scene", help="scene file (.ply, compressed .ply, .splat, .spz) or tile store (qg tile)")
     p.add_argument("--cameras", help="Inria cameras.json; without it, views are generated around the scene")
     p.add_argument("--out", required=True, help="output folder: <img_name>.png or <img_name>.npz per view")
     p.add_argument("--format", choices=["png", "npz"], help="output format (default from config: png)")
@@ -26,29 +31,50 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--every", type=int, default=1, metavar="K", help="render every K-th camera only")
     p.add_argument("--scale", type=float, default=1.0, help="resolution factor applied to every camera")
     p.add_argument("--contact-sheet", metavar="PNG", help="also write an overview sheet of all rendered views")
+    p.add_argument("--tile-cache-mb", type=float, default=512, metavar="MB",
+                   help="STORE: most MB of loaded tiles kept between views (default 512; 0: none; one view: none)")
     add_config_arg(p)
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from qg_dist.cli.common import open_scene_or_store
     from qg_dist.render.api import render
-    from qg_dist.scene.io import load_scene
+    from qg_dist.store.reader import TileStore
 
     cfg = resolve_config(args, render={"format": args.format, "backend": args.backend, "device": args.device})
     if args.every < 1:
         raise QGInputError(None, f"--every must be >= 1, got {args.every}")
     if args.scale <= 0:
         raise QGInputError(None, f"--scale must be > 0, got {args.scale}")
-    scene = load_scene(args.scene)
+    if args.tile_cache_mb < 0:
+        raise QGInputError(None, f"--tile-cache-mb must be >= 0, got {args.tile_cache_mb}")
+    scene = open_scene_or_store(args.scene)
+    is_store = isinstance(scene, TileStore)
+    if is_store:
+        from qg_dist.render.types import RenderResult
+        from qg_dist.tiles.cache import TileCache
+        from qg_dist.tiles.tile_render import render_store
+
+        tiles_total = tiles_rendered = 0
     cams = load_views(args.cameras, scene, cfg.views)[:: args.every]
     if args.scale != 1.0:
         cams = [c.scaled(args.scale) for c in cams]
+    if is_store:  # one view reads each tile once: keep tiles between views only
+        cache = TileCache(scene, int(args.tile_cache_mb * (1 << 20)) if len(cams) > 1 else 0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     thumbs = []
     for cam in tqdm(cams, desc="render", unit="view"):
-        res = render(scene, cam, backend=cfg.render.backend, background=cfg.render.background,
-                     device=cfg.render.device if cfg.render.backend == "torch" else None)
+        device = cfg.render.device if cfg.render.backend == "torch" else None
+        if is_store:
+            stats: dict = {}
+            part = render_store(scene, cam, backend=cfg.render.backend, device=device, cache=cache, stats=stats)
+            res = RenderResult.from_partial(part, cfg.render.background)
+            tiles_total += stats["tiles"]
+            tiles_rendered += stats["rendered"]
+        else:
+            res = render(scene, cam, backend=cfg.render.backend, background=cfg.render.background, device=device)
         if cfg.render.format == "png":
             save_png(out / f"{cam.name}.png", res.rgb)
         else:
@@ -59,5 +85,10 @@ def run(args: argparse.Namespace) -> int:
             thumbs.append(res.rgb)
     if args.contact_sheet:
         save_png(args.contact_sheet, contact_sheet(thumbs, [c.name for c in cams]))
-    print(f"rendered {len(cams)} view(s) of {len(scene):,} Gaussians to {out}/ ({cfg.render.format})")
+    n = scene.n_gaussians if is_store else len(scene)
+    extra = ""
+    if is_store and tiles_total:
+        extra = (f"; {tiles_rendered}/{tiles_total} tile renders, {1 - tiles_rendered / tiles_total:.1%} culled, "
+                 f"{cache.misses} tile reads")
+    print(f"rendered {len(cams)} view(s) of {n:,} Gaussians to {out}/ ({cfg.render.format}{extra})")
     return 0

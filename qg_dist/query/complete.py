@@ -14,6 +14,7 @@ import numpy as np
 from scipy import ndimage
 
 from qg_dist.query.lift import Votes
+from qg_dist.query.positions import as_positions
 
 
 def hull_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, resolution: int = 96, dilate: int = 1) -> np.ndarray:
@@ -66,18 +67,19 @@ def contradicted(ids: np.ndarray, votes: Votes) -> np.ndarray:
     return out
 
 
-def complete_instance(positions: np.ndarray, core_ids: np.ndarray, votes: Votes, *, resolution: int = 96,
+def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resolution: int = 96,
                       dilate: int = 1, hull: str = "voxel") -> np.ndarray:
-    """Sorted ids: core_ids plus the uncontradicted Gaussians inside their hull. positions: the scene's [N, 3]."""
+    """Sorted ids: core_ids plus the uncontradicted Gaussians inside their hull. positions: the scene's
+    [N, 3] array or a positions source (a store reads only the tiles whose bounds meet the box)."""
+    positions = as_positions(positions)
     core_ids = np.unique(core_ids)
     if len(core_ids) == 0:
         return core_ids
-    core_pos = positions[core_ids].astype(np.float64)
+    core_pos = positions.take(core_ids).astype(np.float64)
     lo, hi = core_pos.min(axis=0), core_pos.max(axis=0)
     margin = (dilate + 1) * max(float((hi - lo).max()) / resolution, 1e-6)
-    box = np.all((positions >= lo - margin) & (positions <= hi + margin), axis=1)
-    cand = np.flatnonzero(box)
-    cand_pos = positions[cand].astype(np.float64)
+    cand, cand_pos = positions.in_box_positions(lo - margin, hi + margin)
+    cand_pos = cand_pos.astype(np.float64)
     if hull == "convex":
         inside = convex_members(core_pos, cand_pos, margin=margin)
     elif hull == "voxel":

@@ -15,6 +15,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from qg_dist.query.pipeline import QueryResult
+from qg_dist.query.positions import as_positions
 from qg_dist.query.views import RenderedView
 from qg_dist.scene.model import GaussianScene
 from qg_dist.scene.ply_write import write_ply
@@ -32,10 +33,12 @@ SCHEMA = pa.schema(
 )
 
 
-def result_rows(res: QueryResult, positions: np.ndarray, render_seconds: float = 0.0) -> list[dict]:
+def result_rows(res: QueryResult, positions, render_seconds: float = 0.0) -> list[dict]:
+    """positions: the scene's [N, 3] array or a positions source (qg_dist/query/positions.py)."""
+    positions = as_positions(positions)
     rows = []
     for inst in res.instances:
-        p = positions[inst.ids].astype(np.float64)
+        p = positions.take(inst.ids).astype(np.float64)
         row = {"query": res.query, "rank": inst.rank, "gaussian_ids": inst.ids.astype(np.int64),
                "n_gaussians": len(inst.ids), "centroid": p.mean(axis=0).tolist(),
                "bbox_min": p.min(axis=0).tolist(), "bbox_max": p.max(axis=0).tolist(),
@@ -58,12 +61,34 @@ def read_table(path: str | os.PathLike) -> pa.Table:
     return pq.read_table(path)
 
 
-def _highlight(scene: GaussianScene, view: RenderedView, ids: np.ndarray) -> np.ndarray:
-    from qg_dist.render.api import render_partial
+def _is_store(scene) -> bool:
+    from qg_dist.store.reader import TileStore
 
-    member = np.zeros(len(scene), np.float32)
-    member[ids] = 1.0
-    part = render_partial(scene, view.camera, features=member[:, None])
+    return isinstance(scene, TileStore)
+
+
+def scene_subset(scene, ids: np.ndarray, *, cache=None) -> GaussianScene:
+    """Rows ``ids`` of a scene, or of a tile store (gathered from the tiles that own them, through the
+    TileCache ``cache`` when given), in order of ids."""
+    if _is_store(scene):
+        from qg_dist.store.gather import gather_scene
+
+        return gather_scene(scene, ids, load=None if cache is None else cache.load)
+    return scene.subset(ids)
+
+
+def _highlight(scene, view: RenderedView, ids: np.ndarray, cache=None) -> np.ndarray:
+    if _is_store(scene):
+        from qg_dist.tiles.tile_render import render_store
+
+        ids = np.asarray(ids, np.int64)
+        part = render_store(scene, view.camera, features=lambda tile: member_features(tile, ids), cache=cache)
+    else:
+        from qg_dist.render.api import render_partial
+
+        member = np.zeros(len(scene), np.float32)
+        member[ids] = 1.0
+        part = render_partial(scene, view.camera, features=member[:, None])
     alpha = 1.0 - part.transmittance
     cover = np.clip(part.feature[..., 0] / np.maximum(alpha, 1e-6), 0, 1) * (alpha > 0.05)
     base = view.rgb * (0.45 + 0.55 * cover[..., None])
@@ -77,17 +102,24 @@ def _mask_panel(view: RenderedView, mask: np.ndarray) -> np.ndarray:
     return img
 
 
-def write_query_outputs(out_dir: str | os.PathLike, scene: GaussianScene, views: list[RenderedView],
-                        res: QueryResult) -> Path:
-    """PLY subset per instance and a preview: highlighted instance (left) beside the view's mask (right)."""
+def member_features(tile, ids: np.ndarray) -> np.ndarray:
+    """[n_own + n_ghosts, 1] float32: 1 for the tile's rows (own, then ghosts) whose source id is in ``ids``."""
+    src = tile.source_index if tile.ghost_index is None else np.concatenate([tile.source_index, tile.ghost_index])
+    return np.isin(src, ids).astype(np.float32)[:, None]
+
+
+def write_query_outputs(out_dir: str | os.PathLike, scene, views: list[RenderedView],
+                        res: QueryResult, *, cache=None) -> Path:
+    """PLY subset per instance and a preview: highlighted instance (left) beside the view's mask (right).
+    ``scene``: a GaussianScene or a TileStore (the subset is gathered from its tiles; ``cache``: its TileCache)."""
     d = Path(out_dir) / slugify(res.query)
     d.mkdir(parents=True, exist_ok=True)
     for inst in res.instances:
-        write_ply(d / f"instance_{inst.rank}.ply", scene.subset(inst.ids))
+        write_ply(d / f"instance_{inst.rank}.ply", scene_subset(scene, inst.ids, cache=cache))
     if views:
         areas = [m.sum() for m in res.masks]
         k = int(np.argmax(areas)) if any(areas) else 0
-        left = _highlight(scene, views[k], res.instances[0].ids) if res.instances else views[k].rgb * 0.45
+        left = _highlight(scene, views[k], res.instances[0].ids, cache) if res.instances else views[k].rgb * 0.45
         gap = np.full((left.shape[0], 6, 3), 0.1, np.float32)
         save_png(d / "preview.png", to_uint8(np.concatenate([left, gap, _mask_panel(views[k], res.masks[k])], 1)))
     return d

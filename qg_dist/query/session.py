@@ -21,14 +21,25 @@ from qg_dist.segment.base import SegView
 from qg_dist.util.atomic import atomic_write_text
 
 
-def make_segmenter(cfg: Config, scene: GaussianScene, *, labels_path=None, instances_path=None, masks_dir=None,
-                   models_dir=None):
+def make_segmenter(cfg: Config, scene, *, labels_path=None, instances_path=None, masks_dir=None,
+                   models_dir=None, tile_cache=None):
+    """``scene``: a GaussianScene, or a TileStore (annotations then use the labels stored in its tiles)."""
     s = cfg.segment
     if s.segmenter == "annotations":
         from qg_dist.scene.labels import read_instances, read_labels
-        from qg_dist.segment.annotations import AnnotationSegmenter
+        from qg_dist.segment.annotations import AnnotationSegmenter, StoreAnnotationSegmenter
         from qg_dist.segment.degrade import Degradation
+        from qg_dist.store.reader import TileStore
 
+        if isinstance(scene, TileStore):
+            if not instances_path:
+                raise QGInputError(None, "--segmenter annotations needs --instances I.json")
+            if labels_path:
+                raise QGInputError(labels_path, "a store carries its labels (qg tile --labels): drop --labels")
+            _, instances = read_instances(instances_path)
+            deg = Degradation(s.mask_dilate, s.mask_erode, s.mask_drop, s.mask_blobs, s.mask_seed)
+            return StoreAnnotationSegmenter(scene, instances, degradation=deg, backend=cfg.render.backend,
+                                            cache=tile_cache)
         if not labels_path or not instances_path:
             raise QGInputError(None, "--segmenter annotations needs --labels L.npy and --instances I.json "
                                      "(or labels.npy and instances.json beside the scene)")
@@ -52,12 +63,25 @@ def make_segmenter(cfg: Config, scene: GaussianScene, *, labels_path=None, insta
 
 @dataclass
 class QuerySession:
-    scene: GaussianScene
+    scene: GaussianScene  # or a TileStore: rendered through its tiles, positions read tile by tile
     cameras: list[Camera]
     cfg: Config
     segmenter: object
     views: list[RenderedView] | None = None
     render_seconds: float = 0.0
+    tile_cache: object = None  # qg_dist.tiles.cache.TileCache for a store (shared by renders and labels)
+    _positions: object = None
+
+    @property
+    def positions(self):
+        """The positions source: ArrayPositions of the scene, or StorePositions of the store."""
+        if self._positions is None:
+            from qg_dist.query.positions import ArrayPositions, StorePositions
+            from qg_dist.store.reader import TileStore
+
+            self._positions = (StorePositions(self.scene) if isinstance(self.scene, TileStore)
+                               else ArrayPositions(self.scene.positions))
+        return self._positions
 
     def render(self, progress: bool = True) -> list[RenderedView]:
         if self.views is None:
@@ -68,12 +92,12 @@ class QuerySession:
                                          f"(every {self.cfg.query.holdout_every}th)")
             t0 = time.perf_counter()
             self.views = render_views(self.scene, self.cameras, idx, backend=self.cfg.render.backend,
-                                      progress=progress)
+                                      progress=progress, cache=self.tile_cache)
             self.render_seconds = time.perf_counter() - t0
         return self.views
 
     def query(self, text: str, *, multi: bool = False) -> QueryResult:
-        return run_query(self.scene.positions, self.render(), text, self.segmenter, self.cfg.query, multi=multi)
+        return run_query(self.positions, self.render(), text, self.segmenter, self.cfg.query, multi=multi)
 
     def run_batch(self, queries: list[str], out_dir: str | Path, *, multi: bool = False,
                   progress: bool = True) -> tuple[list[QueryResult], list[dict]]:
@@ -87,13 +111,13 @@ class QuerySession:
         results, rows = [], []
         for text in tqdm(queries, desc="queries", unit="query", disable=not progress or len(queries) < 2):
             res = self.query(text, multi=multi)
-            write_query_outputs(out, self.scene, self.views, res)
+            write_query_outputs(out, self.scene, self.views, res, cache=self.tile_cache)
             # the renders are shared: each row reports the one render pass, amortised over the batch
-            rows += result_rows(res, self.scene.positions, self.render_seconds / max(len(queries), 1))
+            rows += result_rows(res, self.positions, self.render_seconds / max(len(queries), 1))
             results.append(res)
         write_table(out / "instances.parquet", rows)
         atomic_write_text(out / "run.json", json.dumps({
-            "queries": queries, "multi": multi, "n_gaussians": len(self.scene), "query_views": [v.name for v in self.views],
+            "queries": queries, "multi": multi, "n_gaussians": len(self.positions), "query_views": [v.name for v in self.views],
             "render_seconds": self.render_seconds, "config": dataclasses.asdict(self.cfg)}, indent=1))
         return results, rows
 

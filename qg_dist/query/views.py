@@ -48,11 +48,20 @@ def query_view_indices(n_cameras: int, *, holdout_every: int = 8, limit: int = 0
 
 
 def render_views(scene, cams: list[Camera], indices: list[int], *, backend: str = "cpu",
-                 progress: bool = True) -> list[RenderedView]:
+                 progress: bool = True, cache=None) -> list[RenderedView]:
+    """Render the query views of a GaussianScene, or of a TileStore through sort-last tile rendering
+    (``cache``: a qg_dist.tiles.cache.TileCache shared with later label renders; ids = input vertex ids)."""
     from qg_dist.render.api import render
+    from qg_dist.store.reader import TileStore
 
     out = []
     for i in tqdm(indices, desc="render views", unit="view", disable=not progress):
-        r = render(scene, cams[i], backend=backend)
+        if isinstance(scene, TileStore):
+            from qg_dist.render.types import RenderResult
+            from qg_dist.tiles.tile_render import render_store
+
+            r = RenderResult.from_partial(render_store(scene, cams[i], backend=backend, cache=cache))
+        else:
+            r = render(scene, cams[i], backend=backend)
         out.append(RenderedView(i, cams[i], r.rgb, r.max_id, r.max_weight))
     return out

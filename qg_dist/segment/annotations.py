@@ -52,27 +52,35 @@ class AnnotationSegmenter:
     def prepare(self, views: Sequence[SegView], texts: Sequence[str], *, channels_per_pass: int = 32) -> None:
         """Label-render every view once for all the queries of a batch: one blended 0/1 feature channel per
         distinct matched set, ``channels_per_pass`` channels per render. Masks are cached bit-packed."""
-        from qg_dist.render.api import render_partial
-
         sets = sorted({ids for t in texts if (ids := tuple(sorted(match_instances(self.instances, t))))})
         for start in range(0, len(sets), channels_per_pass):
             chunk = sets[start:start + channels_per_pass]
-            feats = np.zeros((len(self.scene), len(chunk)), np.float32)
-            for c, ids in enumerate(chunk):
-                feats[np.isin(self.labels, np.asarray(ids, np.int32)), c] = 1.0
+            feats = self._set_features(self.labels, chunk)
             for v in views:
-                part = render_partial(self.scene, v.camera, backend=self.backend, features=feats)
-                alpha = 1.0 - part.transmittance
+                feature, alpha = self._render_features(v.camera, feats, chunk)
                 for c, ids in enumerate(chunk):
-                    m = coverage_mask(part.feature[..., c], alpha)
+                    m = coverage_mask(feature[..., c], alpha)
                     self._cache[(v.name, ids)] = (np.packbits(m), m.shape)
+
+    @staticmethod
+    def _set_features(labels: np.ndarray, sets) -> np.ndarray:
+        feats = np.zeros((len(labels), len(sets)), np.float32)
+        for c, ids in enumerate(sets):
+            feats[np.isin(labels, np.asarray(ids, np.int32)), c] = 1.0
+        return feats
+
+    def _render_features(self, cam, feats: np.ndarray, sets) -> tuple[np.ndarray, np.ndarray]:
+        """(blended features [H, W, C], alpha [H, W]) of the per-Gaussian 0/1 channels ``feats``."""
+        from qg_dist.render.api import render_partial
+
+        part = render_partial(self.scene, cam, backend=self.backend, features=feats)
+        return part.feature, 1.0 - part.transmittance
 
     def clean_mask(self, view: SegView, ids: tuple[int, ...]) -> np.ndarray:
         key = (view.name, ids)
         if key not in self._cache:
-            member = np.isin(self.labels, np.asarray(ids, np.int32))
-            w, alpha = set_weight(self.scene, view.camera, member, backend=self.backend)
-            m = coverage_mask(w, alpha)
+            feature, alpha = self._render_features(view.camera, self._set_features(self.labels, [ids]), [ids])
+            m = coverage_mask(feature[..., 0], alpha)
             self._cache[key] = (np.packbits(m), m.shape)
         bits, shape = self._cache[key]
         return np.unpackbits(bits, count=shape[0] * shape[1]).reshape(shape).astype(bool)
@@ -87,3 +95,61 @@ class AnnotationSegmenter:
             mask = self.degradation.apply(self.clean_mask(v, ids), v.index, normalise_text(text))
             out.append(SegResult(mask, 1.0 if mask.any() else 0.0))
         return out
+
+
+class StoreAnnotationSegmenter(AnnotationSegmenter):
+    """``annotations`` on a tile store imported with labels: the label render goes through the tiles
+    (qg_dist.tiles.render_store with features), each tile's own labels plus its ghosts' labels (looked up
+    once per tile from their owners), so the driver never holds all N labels or Gaussians."""
+
+    def __init__(self, store, instances: Sequence[Instance], *, degradation: Degradation = Degradation(),
+                 backend: str = "cpu", cache=None):
+        if not store.has_labels:
+            from qg_dist.errors import QGInputError
+
+            raise QGInputError(store.url, "--segmenter annotations on a store needs labels in it "
+                                          "(import with qg tile --labels L.npy)")
+        self.scene, self.labels, self.instances = store, None, list(instances)
+        self.degradation, self.backend, self.tile_cache = degradation, backend, cache
+        self._cache = {}
+        self._ghost_labels: dict[int, np.ndarray] = {}
+
+    def _tile_labels(self, tile) -> np.ndarray:
+        """int32 [n_own + n_ghosts]: labels of the rows the tile draws (own, then ghosts)."""
+        if tile.ghost_index is None or len(tile.ghost_index) == 0:
+            return tile.labels
+        g = self._ghost_labels.get(tile.id)
+        if g is None:
+            from qg_dist.store.gather import gather_labels
+
+            g = self._ghost_labels[tile.id] = gather_labels(self.scene, tile.ghost_index)
+        return np.concatenate([tile.labels, g])
+
+    def prepare(self, views: Sequence[SegView], texts: Sequence[str], *, channels_per_pass: int = 32) -> None:
+        sets = sorted({ids for t in texts if (ids := tuple(sorted(match_instances(self.instances, t))))})
+        for start in range(0, len(sets), channels_per_pass):
+            chunk = sets[start:start + channels_per_pass]
+            for v in views:
+                feature, alpha = self._render_features(v.camera, None, chunk)
+                for c, ids in enumerate(chunk):
+                    m = coverage_mask(feature[..., c], alpha)
+                    self._cache[(v.name, ids)] = (np.packbits(m), m.shape)
+
+    def clean_mask(self, view: SegView, ids: tuple[int, ...]) -> np.ndarray:
+        key = (view.name, ids)
+        if key not in self._cache:
+            feature, alpha = self._render_features(view.camera, None, [ids])
+            m = coverage_mask(feature[..., 0], alpha)
+            self._cache[key] = (np.packbits(m), m.shape)
+        bits, shape = self._cache[key]
+        return np.unpackbits(bits, count=shape[0] * shape[1]).reshape(shape).astype(bool)
+
+    def _render_features(self, cam, feats, sets) -> tuple[np.ndarray, np.ndarray]:
+        from qg_dist.tiles.tile_render import render_store
+
+        part = render_store(self.scene, cam, backend=self.backend, cache=self.tile_cache,
+                            features=lambda tile: self._set_features(self._tile_labels(tile), sets))
+        feature = part.feature
+        if feature is None:  # no tile reached the image
+            feature = np.zeros(part.transmittance.shape + (len(sets),), np.float32)
+        return feature, 1.0 - part.transmittance

@@ -217,7 +217,7 @@ def render_tile(tile: Tile, cam: Camera, *, backend: str = "cpu", features: np.n
     A tile with ghost information (``Tile.has_ghost_info``) is drawn exactly (qg_dist.tiles.clip_raster:
     own Gaussians and ghosts, shared ones clipped to the cell; CPU, whatever ``backend``) unless it has
     neither ghosts nor shared Gaussians; otherwise with ``render_partial``. ``features`` [n, F] per own row
-    (ghost rows get zeros)."""
+    (ghost rows get zeros), or [n + g, F]: own rows then ghost rows (``tile.ghost_index`` order)."""
     scene, ids, clip = drawn_set(tile)
     if clip.any():
         fp = union_rect_opt(splat_footprint(scene.positions[~clip], scene.scales[~clip], cam),
@@ -235,8 +235,13 @@ def render_tile(tile: Tile, cam: Camera, *, backend: str = "cpu", features: np.n
 
         feats = None
         if features is not None:
-            f = np.asarray(features, np.float32).reshape(len(tile), -1)
-            g = np.zeros((len(tile.ghosts), f.shape[1]), np.float32)
+            f = np.asarray(features, np.float32)
+            if f.shape[0] == len(tile) + len(tile.ghosts) and len(tile.ghosts):
+                f = f.reshape(f.shape[0], -1)
+                f, g = f[:len(tile)], f[len(tile):]
+            else:
+                f = f.reshape(len(tile), -1)
+                g = np.zeros((len(tile.ghosts), f.shape[1]), np.float32)
             feats = np.concatenate([f, g])[np.argsort(np.concatenate([tile.source_index, tile.ghost_index]),
                                                       kind="stable")]
         p = render_partial_clipped(scene, sub, clip=clip, box_lo=tile.clip_lo, box_hi=tile.clip_hi,
@@ -297,7 +302,9 @@ def render_tiled(tree: KdTree, index: TileIndex, load: Callable[[int], Tile], ca
 
 def render_store(store, cam: Camera, *, backend: str = "cpu",
                  features: Callable[[Tile], np.ndarray] | None = None, stats: dict | None = None,
-                 device: str | None = None) -> RenderPartial:
-    """``render_tiled`` over a :class:`~qg_dist.store.reader.TileStore`, streaming its tiles."""
-    return render_tiled(store.tree, store.index, store.load_tile, cam, backend=backend, features=features,
+                 device: str | None = None, cache=None) -> RenderPartial:
+    """``render_tiled`` over a :class:`~qg_dist.store.reader.TileStore`, streaming its tiles (through
+    ``cache``, a :class:`~qg_dist.tiles.cache.TileCache`, when given)."""
+    load = store.load_tile if cache is None else cache.load
+    return render_tiled(store.tree, store.index, load, cam, backend=backend, features=features,
                         stats=stats, device=device)

@@ -1,0 +1,53 @@
+"""Rows of a tile store by input vertex id, read from the tiles that own them (never the whole scene).
+
+    sub = gather_scene(store, ids)      # GaussianScene of the rows ``ids``, in the order of ids
+    lab = gather_labels(store, ids)     # int32 labels of the rows ``ids`` (store imported with --labels)
+
+Memory: one tile at a time plus the output rows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qg_dist.errors import QGInputError
+from qg_dist.scene.model import GaussianScene
+
+
+def gather_scene(store, ids: np.ndarray, *, load=None) -> GaussianScene:
+    """The Gaussians ``ids`` (input vertex ids, any order) as a scene, rows in the order of ``ids``;
+    ``load(tile_id) -> Tile`` (e.g. a TileCache's) instead of reading each tile from the store."""
+    load = load or (lambda t: store.load_tile(t, ghosts=False))
+    ids = np.asarray(ids, np.int64).reshape(-1)
+    tiles, rows = store.locate(ids)
+    parts, where = [], []
+    for t in np.unique(tiles):
+        sel = np.flatnonzero(tiles == t)
+        tile = load(int(t))
+        parts.append(tile.scene.subset(rows[sel]))
+        where.append(sel)
+    if not parts:
+        tile = load(int(np.argmax(store.index.count)))
+        return tile.scene.subset(np.zeros(0, np.int64))
+    sub = GaussianScene.concatenate(parts) if len(parts) > 1 else parts[0]
+    if len(parts) > 1 and parts[0].extra:  # concatenate drops the extra per-vertex properties
+        sub.extra = {k: np.concatenate([p.extra[k] for p in parts]) for k in parts[0].extra}
+    back = np.empty(len(ids), np.int64)
+    back[np.concatenate(where)] = np.arange(len(ids))
+    return sub.subset(back)
+
+
+def gather_labels(store, ids: np.ndarray) -> np.ndarray:
+    """int32 [n] labels of the Gaussians ``ids`` (QGInputError when the store has none)."""
+    from qg_dist.store import schema
+
+    if not store.has_labels:
+        raise QGInputError(store.url, "the store has no labels (import it with qg tile --labels L.npy)")
+    ids = np.asarray(ids, np.int64).reshape(-1)
+    tiles, rows = store.locate(ids)
+    out = np.empty(len(ids), np.int32)
+    for t in np.unique(tiles):
+        sel = tiles == t
+        arr = store._root[f"{schema.tile_group(int(t))}/labels"]
+        out[sel] = np.asarray(arr.get_orthogonal_selection((rows[sel],)), np.int32)
+    return out
