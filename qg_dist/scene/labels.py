@@ -20,7 +20,8 @@ class Instance:
     count: int = 0
 
 
-def read_labels(path: str | os.PathLike, n_gaussians: int | None = None) -> np.ndarray:
+def read_labels(path: str | os.PathLike, n_gaussians: int | None = None, *, mmap: bool = False) -> np.ndarray:
+    """labels.npy as int32 [N]; with ``mmap`` the memory-mapped array as stored (any integer dtype)."""
     path = os.fspath(path)
     try:
         labels = np.load(path, mmap_mode="r", allow_pickle=False)
@@ -32,7 +33,7 @@ def read_labels(path: str | os.PathLike, n_gaussians: int | None = None) -> np.n
         raise QGInputError(path, f"labels must be a 1-D integer array, got {labels.dtype} {labels.shape}")
     if n_gaussians is not None and len(labels) != n_gaussians:
         raise QGInputError(path, f"{len(labels)} labels for a scene of {n_gaussians} Gaussians")
-    return np.asarray(labels, np.int32)
+    return labels if mmap else np.asarray(labels, np.int32)
 
 
 def read_instances(path: str | os.PathLike) -> tuple[str, list[Instance]]:

@@ -116,13 +116,10 @@ class _Source:
 class _Labels:
     def __init__(self, labels: str | os.PathLike | np.ndarray):
         if isinstance(labels, (str, os.PathLike)):
+            from qg_dist.scene.labels import read_labels
+
             path = os.fspath(labels)
-            try:
-                arr = np.load(path, mmap_mode="r", allow_pickle=False)
-            except FileNotFoundError:
-                raise QGInputError(path, "labels file not found") from None
-            except (OSError, ValueError) as exc:
-                raise QGInputError(path, f"not a .npy array: {exc}") from None
+            arr = read_labels(path, mmap=True)
             self.where, self.fingerprint = path, _file_fingerprint(path)
         else:
             arr = np.asarray(labels)
