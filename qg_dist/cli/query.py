@@ -29,6 +29,9 @@ def add_query_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mask-blobs", type=int, metavar="N")
     p.add_argument("--mask-seed", type=int, metavar="S")
     p.add_argument("--backend", choices=["cpu", "torch", "reference"], help="rasterizer backend")
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="local (in-process, default) or ray (tile actors; SCENE must be a tile store)")
+    p.add_argument("--address", default=None, help="--executor ray: Ray address (auto, ray://HOST:10001, ...)")
     p.add_argument("--tile-cache-mb", type=float, default=512, metavar="MB",
                    help="STORE: most MB of loaded tiles kept between views (default 512; 0: none)")
     add_config_arg(p)
@@ -78,7 +81,9 @@ def _session(args):
     seg = make_segmenter(cfg, scene, labels_path=labels,
                          instances_path=args.instances or default_beside(beside, "instances.json"),
                          masks_dir=args.masks, models_dir=args.models, tile_cache=cache)
-    return QuerySession(scene, cams, cfg, seg, tile_cache=cache)
+    if args.executor == "ray" and not is_store:
+        raise QGInputError(args.scene, "--executor ray needs a tile store (qg tile SCENE --out STORE.zarr)")
+    return QuerySession(scene, cams, cfg, seg, tile_cache=cache, executor=args.executor, address=args.address)
 
 
 def _run(args, queries: list[str]) -> int:

@@ -70,6 +70,8 @@ class QuerySession:
     views: list[RenderedView] | None = None
     render_seconds: float = 0.0
     tile_cache: object = None  # qg_dist.tiles.cache.TileCache for a store (shared by renders and labels)
+    executor: str = "local"  # local: in-process; ray: tile actors on a Ray cluster (stores only)
+    address: str | None = None  # Ray address for executor "ray" (None/auto: local or the running cluster)
     _positions: object = None
 
     @property
@@ -91,8 +93,17 @@ class QuerySession:
                 raise QGInputError(None, f"no query views: {len(self.cameras)} camera(s), all held out "
                                          f"(every {self.cfg.query.holdout_every}th)")
             t0 = time.perf_counter()
-            self.views = render_views(self.scene, self.cameras, idx, backend=self.cfg.render.backend,
-                                      progress=progress, cache=self.tile_cache)
+            if self.executor == "ray":
+                from qg_dist.dist.executor import RayExecutor
+                from qg_dist.store.reader import TileStore
+
+                if not isinstance(self.scene, TileStore):
+                    raise QGInputError(None, "--executor ray needs a tile store (qg tile SCENE --out STORE.zarr)")
+                with RayExecutor(self.scene.url, address=self.address, backend=self.cfg.render.backend) as ex:
+                    self.views = ex.render_views(self.cameras, idx)
+            else:
+                self.views = render_views(self.scene, self.cameras, idx, backend=self.cfg.render.backend,
+                                          progress=progress, cache=self.tile_cache)
             self.render_seconds = time.perf_counter() - t0
         return self.views
 
