@@ -10,8 +10,9 @@ the child loads the scene, prepares it (:func:`qg_dist.render.cpu.prepare`, repo
 to warm up (numba compiles or loads its cache), then times ``--repeats`` renders and reports the median.
 
 Throughput, per view:
-- *evals/s*: splat-pixel evaluations the blend loop actually performs (pixels in a splat's rect and, per
-  row, its alpha >= 1/255 ellipse, not yet saturated), per second of the blend stage;
+- *evals/s*: splat-pixel evaluations the blend loop actually performs (pixels of a splat's rect in a
+  tile, per row within its alpha >= 1/255 ellipse when the rect is 8+ px wide, not yet saturated), per
+  second of the blend stage;
 - *blends/s*: Gaussian-pixel pairs actually blended (the sum over pixels of the number of Gaussians with
   w > 0), per second of the whole view;
 - *N*px/s*: Gaussians times pixels per second of the whole view (the work of a rasterizer that neither

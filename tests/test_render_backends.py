@@ -328,3 +328,19 @@ def test_real_scene_cpu_torch_and_reference_agree():
         assert_close_band(run("torch", scene, cam).color, cpu.color, 1e-4, "torch vs cpu colour")
     sub = scene.subset(np.random.default_rng(0).choice(len(scene), 1500, replace=False))
     assert_matches_reference(sub, cam, render_partial(sub, cam), reference.render_partial_reference(sub, cam))
+
+
+@pytest.mark.parametrize("backend", FAST)
+def test_long_thin_splats(backend):
+    # needles 30-200 px long and ~0.5 px wide, at angles: the quadratic form cancels badly in float32
+    cam = front_camera(96, 80, fx=200.0)
+    parts = []
+    for k, ls in enumerate([1.0, 0.0, -1.0]):
+        th = 0.5 + k
+        q = [np.cos(th / 2), 0.0, 0.0, np.sin(th / 2)]
+        parts.append(one_gaussian([0.1 * k, 0.05, 5.0 + k], log_scale=[ls, -7.0, -7.0], logit=3.0, quat=q))
+    scene = GaussianScene.concatenate(parts)
+    ref = reference.render_partial_reference(scene, cam)
+    out = run(backend, scene, cam)
+    np.testing.assert_allclose(out.transmittance, ref.transmittance, atol=1e-5)
+    assert_matches_reference(scene, cam, out, ref)

@@ -11,9 +11,9 @@ Pipeline for one view, every stage a numba kernel parallel over Gaussians or til
 4. ``project`` (input order, so scene arrays stream): EWA covariance, conic, radius, SH colour and the
    splat's pixel rect: the 3-sigma box clipped to the bounding box of the ellipse where
    ``alpha >= 1/255`` can hold (nothing outside it can be blended, so the clip changes no pixel); one
-   64-byte float32 record per splat. The tiles (16x16 px) its support meets are found here, once: exact
-   min of the quadratic form over each tile's part of the rect, kept as a bit mask, and counted per
-   (input chunk, depth chunk, tile).
+   80-byte record per splat (conic float64, the rest float32). The 16x16 px tiles its support meets are
+   found here, once (exact min of the quadratic form over each tile's part of the rect), kept as a bit
+   mask, and counted per (input chunk, depth chunk, tile).
 5. ``bin``: prefix sums of those counts, then each depth chunk fills its own slots walking its splats
    front to back: every tile list is in depth order with no per-pair sort.
 6. ``blend``: tiles in parallel (largest lists first, round robin over chunks); per tile the splats are
@@ -21,8 +21,8 @@ Pipeline for one view, every stage a numba kernel parallel over Gaussians or til
    ellipse; the tile stops once all its pixels are done.
 
 Memory: O(N) per-Gaussian arrays, O(pairs) int32 tile lists and the output images; per thread one tile of
-state. Never N x pixels. Precision: geometry and sort keys float64, splat records float32 (positions
-stored relative to the splat's rect corner), per-pixel accumulation float64.
+state. Never N x pixels. Precision: geometry, sort keys and conics float64, the rest of a splat record
+float32 (its centre relative to its rect corner), per-pixel arithmetic float64.
 """
 
 from __future__ import annotations
@@ -41,9 +41,11 @@ from qg_dist.render.types import RenderPartial
 from qg_dist.scene.model import GaussianScene
 
 TILE = 16
-_NREC = 16  # float32 slots per splat record
-# record slots
-_X0, _X1, _Y0, _Y1, _UO, _VO, _CA, _CB, _CC, _OP, _PMIN, _CR, _CG, _CBL, _Z, _ICA = range(16)
+_NREC = 20  # float32 slots per splat record (80 bytes)
+# record slots: the conic (and 1 / its xx term) as float64 (the quadratic form cancels badly in float32 for
+# long thin splats), read through a float64 view of the record; the rest float32
+_CA, _CB, _CC, _ICA = 0, 1, 2, 3  # float64 view slots (float32 slots 0-7)
+_X0, _X1, _Y0, _Y1, _UO, _VO, _OP, _PMIN, _CR, _CG, _CBL, _Z = range(8, 20)
 _PMIN_MARGIN = 1e-4  # the stored log-threshold is this much more permissive than the exact one
 _C2_0, _C2_1, _C2_2, _C2_3, _C2_4 = SH_C2
 _C3_0, _C3_1, _C3_2, _C3_3, _C3_4, _C3_5, _C3_6 = SH_C3
@@ -53,7 +55,9 @@ class PreparedScene:
     """Per-scene activations for rendering many views of one scene with the numba backend.
 
     Holds float64 3D covariances [N, 6] (xx, xy, xz, yy, yz, zz), activated opacities [N], the largest
-    linear scale [N] and a contiguous float32 view of the SH [N, K, 3] (~ 64 + 12 K bytes per Gaussian).
+    linear scale [N] and the log-alpha cut-off -log(255 opacity) [N]: 72 bytes per Gaussian, besides the
+    scene's own positions and SH (not copied when already contiguous float32). ``render_partial(prepare(
+    scene), cam)`` equals ``render_partial(scene, cam)``; the scene must not change while prepared.
     """
 
     def __init__(self, scene: GaussianScene):
@@ -90,7 +94,7 @@ def prepare(scene: GaussianScene | PreparedScene) -> PreparedScene:
 # ---------------------------------------------------------------------------------------------------------
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def _activate(log_scales, quats, logit, cov_out, opac_out, smax_out, pmin_out):
     for i in prange(log_scales.shape[0]):
         sx = math.exp(2.0 * np.float64(log_scales[i, 0]))
@@ -192,7 +196,7 @@ def _radix_argsort(keys):
 
 
 @njit(cache=True, error_model="numpy")
-def _splat(j, i, pos, cov, opac, pmins, sh, degree, cam, rec):
+def _splat(j, i, pos, cov, opac, pmins, sh, degree, cam, rec, rec64):
     """Write the record of Gaussian i into rec[j]; False (and an empty rect) when it cannot be seen."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7], cam[8]
     t0, t1, t2 = cam[9], cam[10], cam[11]
@@ -301,13 +305,13 @@ def _splat(j, i, pos, cov, opac, pmins, sh, degree, cam, rec):
     rec[j, _Y1] = y1
     rec[j, _UO] = u - x0
     rec[j, _VO] = v - y0
-    rec[j, _CA] = ia
-    rec[j, _CB] = ib
-    rec[j, _CC] = ic
+    rec64[j, _CA] = ia
+    rec64[j, _CB] = ib
+    rec64[j, _CC] = ic
+    rec64[j, _ICA] = 1.0 / ia
     rec[j, _OP] = o
     rec[j, _PMIN] = pmin
     rec[j, _Z] = z
-    rec[j, _ICA] = 1.0 / np.float64(rec[j, _CA])
     return True
 
 
@@ -327,7 +331,7 @@ def _quad_min_rect(A, B, C, xa, xb, ya, yb):
 
 
 @njit(cache=True)
-def _hits_tile(rec, k, tx, ty):
+def _hits_tile(rec, rec64, k, tx, ty):
     """Whether splat k's support can reach a pixel centre of tile (tx, ty) (conservative)."""
     x0 = np.float64(rec[k, _X0])
     y0 = np.float64(rec[k, _Y0])
@@ -339,7 +343,7 @@ def _hits_tile(rec, k, tx, ty):
     vo = np.float64(rec[k, _VO])
     kq = -2.0 * np.float64(rec[k, _PMIN])
     kq = kq * (1.0 + 1e-4) + 1e-4
-    q = _quad_min_rect(np.float64(rec[k, _CA]), np.float64(rec[k, _CB]), np.float64(rec[k, _CC]),
+    q = _quad_min_rect(rec64[k, _CA], rec64[k, _CB], rec64[k, _CC],
                        pxa - x0 + 0.5 - uo, pxb - x0 + 0.5 - uo, pya - y0 + 0.5 - vo, pyb - y0 + 0.5 - vo)
     return q <= kq
 
@@ -355,9 +359,10 @@ def _project(vis, rank, pos, cov, opac, pmins, sh, degree, cam, ntx, nty, nch, r
     ntiles = ntx * nty
     step = (m + nch - 1) // nch
     counts = np.zeros((nch, nch, ntiles), np.int32)
+    rec64 = rec.view(np.float64)
     for c in prange(nch):
         for j in range(c * step, min(m, (c + 1) * step)):
-            if not _splat(j, vis[j], pos, cov, opac, pmins, sh, degree, cam, rec):
+            if not _splat(j, vis[j], pos, cov, opac, pmins, sh, degree, cam, rec, rec64):
                 tinfo[j, 0] = -1
                 continue
             d = rank[j] // step
@@ -376,7 +381,7 @@ def _project(vis, rank, pos, cov, opac, pmins, sh, degree, cam, ntx, nty, nch, r
                 b = 0
                 for ty in range(ty0, ty1 + 1):
                     for tx in range(tx0, tx1 + 1):
-                        if _hits_tile(rec, j, tx, ty):
+                        if _hits_tile(rec, rec64, j, tx, ty):
                             counts[c, d, ty * ntx + tx] += 1
                             if b < _MASK_TILES:
                                 mask |= 1 << b
@@ -410,6 +415,7 @@ def _fill(perm, rec, tinfo, start, ntx, npairs):
     nch = start.shape[0]
     step = (m + nch - 1) // nch
     tile_list = np.empty(npairs, np.int32)
+    rec64 = rec.view(np.float64)
     for d in prange(nch):
         cur = start[d].copy()
         for k in range(d * step, min(m, (d + 1) * step)):
@@ -428,7 +434,7 @@ def _fill(perm, rec, tinfo, start, ntx, npairs):
                     if b < _MASK_TILES:
                         hit = (mask >> b) & 1
                     else:
-                        hit = 1 if _hits_tile(rec, j, tx, ty) else 0
+                        hit = 1 if _hits_tile(rec, rec64, j, tx, ty) else 0
                     if hit:
                         t = ty * ntx + tx
                         tile_list[cur[t]] = j
@@ -479,6 +485,7 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
         fe = np.empty((npx, nf))
         done = np.empty(npx, np.uint8)
         buf = np.empty((_BATCH, _NREC), np.float32)
+        buf64 = buf.view(np.float64)
         for q in range(c, ntiles, nch):
             tile = tile_order[q]
             ty = tile // ntx
@@ -521,10 +528,10 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                     lx1 = min(int(buf[b, _X1]), bx + tw - 1) - bx
                     ly0 = max(gy0, by) - by
                     ly1 = min(int(buf[b, _Y1]), by + th - 1) - by
-                    ca = np.float64(buf[b, _CA])
-                    cb = np.float64(buf[b, _CB])
-                    cc = np.float64(buf[b, _CC])
-                    ica = np.float64(buf[b, _ICA])
+                    ca = buf64[b, _CA]
+                    cb = buf64[b, _CB]
+                    cc = buf64[b, _CC]
+                    ica = buf64[b, _ICA]
                     op = np.float64(buf[b, _OP])
                     pmin = np.float64(buf[b, _PMIN])
                     cr = np.float64(buf[b, _CR])
@@ -542,9 +549,13 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                         disc = dsc0 * dy * dy + ca * kq
                         if disc < 0.0:
                             continue
-                        sq = math.sqrt(disc)
-                        xa = max(lx0, int(math.ceil((-cb * dy - sq) * ica - offx)))
-                        xb = min(lx1, int(math.floor((-cb * dy + sq) * ica - offx)))
+                        if lx1 - lx0 < 8:  # narrow: cheaper to test every pixel than to find the span
+                            xa = lx0
+                            xb = lx1
+                        else:
+                            sq = math.sqrt(disc)
+                            xa = max(lx0, int(math.ceil((-cb * dy - sq) * ica - offx)))
+                            xb = min(lx1, int(math.floor((-cb * dy + sq) * ica - offx)))
                         hyy = -0.5 * cc * dy * dy
                         hxy = cb * dy
                         row = ly * TILE

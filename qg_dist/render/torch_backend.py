@@ -1,18 +1,20 @@
 """Torch rasterizer: the reference's semantics, vectorised, tile-binned and chunked; CPU or CUDA.
 
-1. Projection (float64, chunks of ``proj_chunk`` Gaussians): the same splat, rect and support as the
-   numba backend (:mod:`qg_dist.render.cpu`), so both agree pixel for pixel up to float32 rounding.
-2. Depth sort (stable, so ties keep input order), then (Gaussian, 16x16-tile) pairs from each splat's
-   tile box, kept where its alpha >= 1/255 ellipse meets the tile, and a stable sort by tile: every tile
-   list stays in depth order.
-3. Blend: tiles of similar list length in batches; per batch, ``gauss_chunk`` list slots at a time
-   evaluate [tiles, slots, 256 pixels]: alpha with the reference's masks, the transmittance before
-   each slot by a cumulative product, the stop rule (the first slot that would take T below 1e-4 and
-   everything after it are dropped), weights, colour/depth/feature sums, and the first maximum weight.
-   A batch stops as soon as all its pixels are done.
+1. Projection (float64, ``proj_chunk`` Gaussians at a time): the same splat, rect and support as the
+   numba backend (:mod:`qg_dist.render.cpu`), so the two agree up to float32 rounding.
+2. Stable depth sort (ties keep input order), then (16x16 tile, splat) pairs from each splat's tile box,
+   kept where its alpha >= 1/255 ellipse meets the tile, and a stable sort by tile: every tile list is
+   in depth order.
+3. Blend, runs of whole tiles at a time (at most ``pixel_pairs`` pixel-splat candidates): each pair is
+   expanded to (pixel, splat) pairs over its rect and, row by row, its ellipse; a stable sort by pixel
+   keeps each pixel's splats in depth order; then the reference's recurrence as segmented scans:
+   T before/after each splat from a float64 running sum of log(1 - alpha), the stop rule (the first
+   splat taking T below 1e-4 and all after it dropped: T only falls), weights, colour/depth/feature
+   sums by index_add, and the first maximum weight by two scatter reductions.
 
-Memory: O(N) per-Gaussian tensors, O(pairs) for the tile lists, and about
-``16 * batch_elems`` floats of blend temporaries; never N x pixels.
+No early termination: hidden splats are evaluated too (the numba backend skips them), so this backend is
+for GPUs and for cross-checking. Memory: O(N) per-Gaussian and O(pairs) tensors, plus ~20 temporaries of
+``pixel_pairs`` elements; never N x pixels.
 """
 
 from __future__ import annotations
@@ -212,11 +214,12 @@ def _blend_pixel_pairs(g, tile, row, t_pair, ntx, W, feat, out):
     x = xa[pp] + torch.arange(pp.numel(), device=dev) - first[pp]
     y = y[pp]
     gs = gr[pp]
-    dxf = (x.to(f64) + 0.5 - g["u"][gs]).to(torch.float32)
-    dyf = dy[pp].to(torch.float32)
+    # float64: for long thin splats the quadratic form cancels badly in float32
+    dx = x.to(f64) + 0.5 - g["u"][gs]
+    dy = dy[pp]
+    power = -0.5 * (g["ca"][gs] * dx * dx + g["cc"][gs] * dy * dy) - g["cb"][gs] * dx * dy
+    alpha = torch.clamp_max(g["o"][gs] * torch.exp(power), ALPHA_MAX)
     f32 = t_pair
-    power = -0.5 * (f32["ca"][gs] * dxf * dxf + f32["cc"][gs] * dyf * dyf) - f32["cb"][gs] * dxf * dyf
-    alpha = torch.clamp_max(f32["o"][gs] * torch.exp(power), ALPHA_MAX)
     keep = (power <= 0) & (alpha >= ALPHA_MIN)
     pix = (y * W + x)[keep]
     gs = gs[keep]
@@ -226,7 +229,7 @@ def _blend_pixel_pairs(g, tile, row, t_pair, ntx, W, feat, out):
     order = torch.sort(pix, stable=True).indices  # pixel-major; depth order kept within a pixel
     pix, gs, alpha = pix[order], gs[order], alpha[order]
     # T before / after each pair, per pixel segment, from a float64 running sum of log(1 - alpha)
-    lg = torch.log1p(-alpha.to(f64))
+    lg = torch.log1p(-alpha)
     cs = torch.cumsum(lg, 0)
     new_seg = torch.ones_like(pix, dtype=torch.bool)
     new_seg[1:] = pix[1:] != pix[:-1]
@@ -235,7 +238,7 @@ def _blend_pixel_pairs(g, tile, row, t_pair, ntx, W, feat, out):
     t_after = torch.exp(cs - base)
     t_before = torch.exp(cs - lg - base)
     blend = t_after >= T_MIN  # the first pair below 1e-4 and all later ones (T only falls) are dropped
-    w = torch.where(blend, alpha.to(f64) * t_before, torch.zeros_like(t_before)).to(torch.float32)
+    w = torch.where(blend, alpha * t_before, torch.zeros_like(t_before)).to(torch.float32)
     logT = out["scratch_logT"]  # [H*W] float64 zeros, kept zero between batches
     logT.index_add_(0, pix, torch.where(blend, lg, torch.zeros_like(lg)))
     touched = torch.unique_consecutive(pix)
@@ -284,8 +287,7 @@ def _render(scene, cam, features, ids, device, want_weights, proj_chunk, pair_ch
     dev = _device(device)
     n = len(scene)
     H, W = cam.height, cam.width
-    ntx, nty = (W + TILE - 1) // TILE, (H + TILE - 1) // TILE
-    ntiles = ntx * nty
+    ntx = (W + TILE - 1) // TILE
     nf = 0 if features is None else np.asarray(features).shape[1]
 
     f32 = torch.float32
@@ -306,7 +308,7 @@ def _render(scene, cam, features, ids, device, want_weights, proj_chunk, pair_ch
         order = torch.sort(g["z"], stable=True).indices  # g["index"] ascending, so ties keep input order
         g = {k: val[order] for k, val in g.items()}
         tile_of_pair, row_of_pair = _pairs(g, ntx, pair_chunk)
-        t_pair = {k: g[k].to(f32) for k in ("ca", "cb", "cc", "o", "z", "rgb")}
+        t_pair = {k: g[k].to(f32) for k in ("z", "rgb")}
         if want_weights:
             out["weight_sums"] = torch.zeros(m, dtype=torch.float64, device=dev)
         feat = None
