@@ -126,8 +126,7 @@ def test_random_scene_matches_reference(backend, seed, n, width, height, degree,
     assert_matches_reference(scene, cam, out, ref, ids)
 
 
-@settings(max_examples=int(__import__("os").environ.get("QG_HYPOTHESIS_EXAMPLES", 12)), deadline=None,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 150), degree=st.integers(0, 3),
        width=st.integers(1, 40), height=st.integers(1, 40), principal=st.booleans())
 def test_cpu_matches_reference_property(seed, n, degree, width, height, principal):
