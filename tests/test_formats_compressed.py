@@ -13,7 +13,7 @@ from qg_dist.scene.io import iter_scene_blocks, load_scene, save_scene, sniff_fo
 from qg_dist.scene.model import SH_C0, GaussianScene
 from qg_dist.scene.spz import SH_RUB_TO_RDF, flip_frame, write_spz
 
-REAL = Path("/work/shared/data/real")
+from real_data import REAL  # noqa: E402
 COUNTS = {"donut.ply": 45_624, "guitar.compressed.ply": 90_854, "biker.compressed.ply": 152_746,
           "biker.spz": 152_746}
 

@@ -16,7 +16,7 @@ from qg_dist.scene.model import GaussianScene
 from qg_dist.scene.ply_write import write_ply
 from qg_dist.scene.validate import validate_scene
 
-REAL = Path("/work/shared/data/real")
+from real_data import REAL  # noqa: E402
 
 
 def scene(n=20, degree=0, seed=0):

@@ -18,9 +18,8 @@ from qg_dist.scene.model import GaussianScene
 from qg_dist.scene.ply_read import iter_ply_blocks, read_ply, read_ply_header
 from qg_dist.scene.ply_write import PlyWriter, write_ply
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
-if not REAL.exists():
-    REAL = Path("/work/shared/data/real")
+from real_data import REAL  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -311,7 +311,9 @@ def test_gaussian_weight_sums(backend):
     assert (ref > 0).sum() > 50 and (ref == 0).sum() > 10  # some hidden or culled
 
 
-REAL = __import__("pathlib").Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "donut.ply"
+from real_data import REAL as _REAL_DIR  # noqa: E402
+
+REAL = _REAL_DIR / "donut.ply"
 
 
 @pytest.mark.skipif(not REAL.exists(), reason="needs ../shared/data/real/donut.ply")
