@@ -93,8 +93,15 @@ def test_cached_votes_equal_plain_votes():
     max_id = rng.integers(-1, 50, (30, 40))
     view = RenderedView(1, Camera.look_at("a", (0, -5, 0), (0, 0, 0), width=40, height=30), np.zeros((30, 40, 3)),
                         max_id, np.zeros((30, 40), np.float32))
+    from qg_dist.query.checkpoint import ViewCandidates
+
     for k in range(3):
         mask = rng.random((30, 40)) < 0.3
+        if k == 2:
+            mask[:] = False
         a, b = view_votes(max_id, mask), view_votes_cached(view, mask)
+        c = ViewCandidates.of_view(view, mask)  # sparse, what a batch keeps and the run cache persists
+        assert c.has_mask == bool(mask.any()) and (c.mask == mask).all()
         for f in ("ids", "inside", "outside"):
             np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+            np.testing.assert_array_equal(getattr(a, f), getattr(c.votes(), f))

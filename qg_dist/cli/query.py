@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -19,6 +20,8 @@ def add_query_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--masks", help="masks: folder of <img_name>.png (or <query-slug>/<img_name>.png)")
     p.add_argument("--models", help="grounded-sam: local model folder (or QG_MODELS_DIR)")
     p.add_argument("--views", type=int, help="use N evenly spaced query views (default: all non-held-out)")
+    p.add_argument("--image-scale", type=float, default=1.0, metavar="F",
+                   help="render the query views at F times the cameras' resolution (e.g. 0.5 for speed)")
     p.add_argument("--multi", action="store_true", help="return every matching instance ('car' -> every car)")
     p.add_argument("--cluster", choices=["multi-stage", "hdbscan", "none"], help="clustering (ablation)")
     p.add_argument("--no-fusion", action="store_true", help="skip temporal fusion (ablation)")
@@ -34,6 +37,13 @@ def add_query_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", default=None, help="--executor ray: Ray address (auto, ray://HOST:10001, ...)")
     p.add_argument("--tile-cache-mb", type=float, default=512, metavar="MB",
                    help="STORE: most MB of loaded tiles kept between views (default 512; 0: none)")
+    p.add_argument("--cache", metavar="DIR",
+                   help="where rendered views and per-(query, view) candidates persist (default OUT/.qg-cache): "
+                        "a killed job re-run with the same arguments resumes; other jobs pointing at the same "
+                        "DIR start warm")
+    p.add_argument("--view-batch", type=int, default=8, metavar="N",
+                   help="views rendered, segmented and persisted together (default 8): the unit of resume")
+    p.add_argument("--no-cache", action="store_true", help="keep views and candidates in memory only")
     add_config_arg(p)
 
 
@@ -65,6 +75,10 @@ def _session(args):
     )
     if args.views is not None and args.views < 1:
         raise QGInputError(None, f"--views must be >= 1, got {args.views}")
+    if not 0 < args.image_scale <= 4:
+        raise QGInputError(None, f"--image-scale must be in (0, 4], got {args.image_scale}")
+    if args.view_batch < 1:
+        raise QGInputError(None, f"--view-batch must be >= 1, got {args.view_batch}")
     if args.tile_cache_mb < 0:
         raise QGInputError(None, f"--tile-cache-mb must be >= 0, got {args.tile_cache_mb}")
     scene = open_scene_or_store(args.scene)
@@ -77,13 +91,24 @@ def _session(args):
         cache = TileCache(scene, int(args.tile_cache_mb * (1 << 20)))
     cams_path = args.cameras or default_beside(beside, "cameras.json")
     cams = load_views(cams_path, scene, cfg.views)
+    if args.image_scale != 1.0:
+        cams = [c.scaled(args.image_scale) for c in cams]
     labels = args.labels if is_store else (args.labels or default_beside(beside, "labels.npy"))
-    seg = make_segmenter(cfg, scene, labels_path=labels,
-                         instances_path=args.instances or default_beside(beside, "instances.json"),
+    instances = args.instances or default_beside(beside, "instances.json")
+    seg = make_segmenter(cfg, scene, labels_path=labels, instances_path=instances,
                          masks_dir=args.masks, models_dir=args.models, tile_cache=cache)
     if args.executor == "ray" and not is_store:
         raise QGInputError(args.scene, "--executor ray needs a tile store (qg tile SCENE --out STORE.zarr)")
-    return QuerySession(scene, cams, cfg, seg, tile_cache=cache, executor=args.executor, address=args.address)
+    run_cache, seg_key = None, ""
+    if not args.no_cache:
+        from qg_dist.query.checkpoint import RunCache, scene_identity, segmenter_identity
+
+        run_cache = RunCache(args.cache or Path(args.out) / ".qg-cache", scene_identity(args.scene, scene),
+                             backend=cfg.render.backend)
+        seg_key = segmenter_identity(cfg.segment, labels=labels, instances=instances, masks_dir=args.masks,
+                                     models_dir=args.models or os.environ.get("QG_MODELS_DIR"))
+    return QuerySession(scene, cams, cfg, seg, tile_cache=cache, executor=args.executor, address=args.address,
+                        run_cache=run_cache, seg_key=seg_key, view_batch=args.view_batch)
 
 
 def _run(args, queries: list[str]) -> int:

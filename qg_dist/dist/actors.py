@@ -86,7 +86,14 @@ class TileWorker:
         import ray
 
         return {"pid": os.getpid(), "node": ray.get_runtime_context().get_node_id(), "tiles": sorted(self.tiles),
-                "loads": self.n_loads, "renders": self.n_renders}
+                "loads": self.n_loads, "renders": self.n_renders, "peak_rss_bytes": peak_rss_bytes()}
+
+
+def peak_rss_bytes() -> int:
+    """This process's peak resident set size so far (Linux ru_maxrss is in KiB)."""
+    import resource
+
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
 
 
 def composite_view(height: int, width: int, refs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -87,6 +87,8 @@ class RayExecutor:
         self._crash_marker = _crash_marker
         self._actors = None
         self.stats: dict = {}
+        self.final_info: list[dict] = []
+        self.declared_memory = 0
 
     # -- actors ------------------------------------------------------------------------------------------
 
@@ -104,7 +106,9 @@ class RayExecutor:
             ray = _ray()
             from qg_dist.dist.actors import TileWorker
 
-            cls = ray.remote(TileWorker).options(**self._actor_options(pixels_per_batch))
+            opts = self._actor_options(pixels_per_batch)
+            self.declared_memory = opts["memory"]
+            cls = ray.remote(TileWorker).options(**opts)
             device = "cuda" if self.has_gpu and self.backend == "torch" else None
             self._actors = [cls.remote(self.store_url, tiles, cache_tiles=self.budget.cache_tiles,
                                        backend=self.backend, device=device, storage_options=self.storage_options,
@@ -113,8 +117,14 @@ class RayExecutor:
         return self._actors
 
     def close(self) -> None:
+        """Free the actors; their last ``info()`` (tiles, loads, renders, peak RSS) and the memory each
+        declared stay in ``self.final_info`` / ``self.declared_memory``."""
         if self._actors is not None:
             ray = _ray()
+            try:
+                self.final_info = ray.get([a.info.remote() for a in self._actors], timeout=30)
+            except Exception:  # an actor that cannot answer any more is still killed below
+                self.final_info = []
             for a in self._actors:
                 ray.kill(a)
             self._actors = None

@@ -77,20 +77,10 @@ def scene_subset(scene, ids: np.ndarray, *, cache=None) -> GaussianScene:
     return scene.subset(ids)
 
 
-def _highlight(scene, view: RenderedView, ids: np.ndarray, cache=None) -> np.ndarray:
-    if _is_store(scene):
-        from qg_dist.tiles.tile_render import render_store
-
-        ids = np.asarray(ids, np.int64)
-        part = render_store(scene, view.camera, features=lambda tile: member_features(tile, ids), cache=cache)
-    else:
-        from qg_dist.render.api import render_partial
-
-        member = np.zeros(len(scene), np.float32)
-        member[ids] = 1.0
-        part = render_partial(scene, view.camera, features=member[:, None])
-    alpha = 1.0 - part.transmittance
-    cover = np.clip(part.feature[..., 0] / np.maximum(alpha, 1e-6), 0, 1) * (alpha > 0.05)
+def _highlight(view: RenderedView, ids: np.ndarray) -> np.ndarray:
+    """The view with the pixels the instance's Gaussians win (its max-weight map) tinted: no re-render, so
+    a batch of many queries on a city pays O(pixels) per preview."""
+    cover = np.isin(view.max_id, np.asarray(ids, np.int64)).astype(np.float32)
     base = view.rgb * (0.45 + 0.55 * cover[..., None])
     tint = np.array([1.0, 0.25, 0.1], np.float32)
     return base * (1 - 0.5 * cover[..., None]) + tint * 0.5 * cover[..., None]
@@ -102,24 +92,20 @@ def _mask_panel(view: RenderedView, mask: np.ndarray) -> np.ndarray:
     return img
 
 
-def member_features(tile, ids: np.ndarray) -> np.ndarray:
-    """[n_own + n_ghosts, 1] float32: 1 for the tile's rows (own, then ghosts) whose source id is in ``ids``."""
-    src = tile.source_index if tile.ghost_index is None else np.concatenate([tile.source_index, tile.ghost_index])
-    return np.isin(src, ids).astype(np.float32)[:, None]
-
-
-def write_query_outputs(out_dir: str | os.PathLike, scene, views: list[RenderedView],
-                        res: QueryResult, *, cache=None) -> Path:
+def write_query_outputs(out_dir: str | os.PathLike, scene, views, res: QueryResult, *, cache=None) -> Path:
     """PLY subset per instance and a preview: highlighted instance (left) beside the view's mask (right).
-    ``scene``: a GaussianScene or a TileStore (the subset is gathered from its tiles; ``cache``: its TileCache)."""
+    ``scene``: a GaussianScene or a TileStore (the subset is gathered from its tiles; ``cache``: its TileCache).
+    ``views``: the RenderedViews aligned with ``res.masks``, or a callable giving the RenderedView of a camera
+    index (a resumed job loads only the one view its preview shows)."""
     d = Path(out_dir) / slugify(res.query)
     d.mkdir(parents=True, exist_ok=True)
     for inst in res.instances:
         write_ply(d / f"instance_{inst.rank}.ply", scene_subset(scene, inst.ids, cache=cache))
-    if views:
+    if res.masks and views:
         areas = [m.sum() for m in res.masks]
         k = int(np.argmax(areas)) if any(areas) else 0
-        left = _highlight(scene, views[k], res.instances[0].ids, cache) if res.instances else views[k].rgb * 0.45
+        view = views(res.view_indices[k]) if callable(views) else views[k]
+        left = _highlight(view, res.instances[0].ids) if res.instances else view.rgb * 0.45
         gap = np.full((left.shape[0], 6, 3), 0.1, np.float32)
-        save_png(d / "preview.png", to_uint8(np.concatenate([left, gap, _mask_panel(views[k], res.masks[k])], 1)))
+        save_png(d / "preview.png", to_uint8(np.concatenate([left, gap, _mask_panel(view, res.masks[k])], 1)))
     return d

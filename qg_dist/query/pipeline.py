@@ -1,4 +1,4 @@
-"""One query against rendered views: segment -> lift -> purity -> fuse -> cluster -> complete.
+"""One query against rendered views: segment -> lift (per view) | reduce: purity -> fuse -> cluster -> complete.
 
 Stateless: the scene positions, the rendered views and a segmenter go in, instances come out. Rendering is
 done once by the caller (qg_dist/query/views.py) and reused by every query of a batch.
@@ -15,7 +15,8 @@ from qg_dist.config import QueryConfig
 from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, single_hdbscan
 from qg_dist.query.complete import complete_instance
 from qg_dist.query.fusion import fuse_views
-from qg_dist.query.lift import Votes, merge_votes, view_votes_cached
+from qg_dist.query.checkpoint import ViewCandidates
+from qg_dist.query.lift import Votes, merge_votes
 from qg_dist.query.positions import as_positions
 from qg_dist.query.views import RenderedView
 from qg_dist.segment.base import SegView
@@ -40,6 +41,7 @@ class QueryResult:
     masks: list[np.ndarray]  # [H, W] bool per query view (after degradation)
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
     stage_ids: dict[str, np.ndarray] = field(default_factory=dict)  # ids after each stage (for measurement)
+    view_indices: list[int] = field(default_factory=list)  # camera index of each entry of masks
 
 
 def cluster_params(q: QueryConfig) -> ClusterParams:
@@ -56,20 +58,35 @@ def _score(ids: np.ndarray, votes: Votes) -> float:
     return float(votes.inside[np.isin(votes.ids, ids)].sum() / total)
 
 
+def view_candidates(views: list[RenderedView], masks: list[np.ndarray]) -> list[ViewCandidates]:
+    """Per view, the Gaussians its mask's pixels vote for (and against): the lifting of Algorithm 1."""
+    return [ViewCandidates.of_view(v, m) for v, m in zip(views, masks)]
+
+
 def run_query(positions, views: list[RenderedView], text: str, segmenter, cfg: QueryConfig, *,
               multi: bool = False) -> QueryResult:
     """positions: the scene's centres, an [N, 3] array (row = input vertex id) or a positions source
     (ArrayPositions / StorePositions, qg_dist/query/positions.py: a store is read tile by tile)."""
-    positions = as_positions(positions)
     t = {}
     t0 = time.perf_counter()
     segs = segmenter.segment([SegView(v.name, v.rgb, v.camera, v.index) for v in views], text)
-    masks = [s.mask for s in segs]
     t["segment"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
-    per_view = [view_votes_cached(v, m) for v, m in zip(views, masks)]
-    with_mask = [vv for vv, m in zip(per_view, masks) if m.any()]
+    cands = view_candidates(views, [s.mask for s in segs])
+    t["lift"] = time.perf_counter() - t0
+    return reduce_query(positions, text, cands, cfg, multi=multi, timings=t)
+
+
+def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryConfig, *, multi: bool = False,
+                 timings: dict | None = None) -> QueryResult:
+    """The reducer: purity -> temporal fusion -> clustering -> completion over one query's per-view
+    candidates (computed now, or loaded from a RunCache by a resumed job: the result is the same)."""
+    positions = as_positions(positions)
+    t = dict(timings or {})
+    t.setdefault("segment", 0.0)
+    t0 = time.perf_counter()
+    masks = [c.mask for c in cands]
+    with_mask = [c.votes() for c in cands if c.has_mask]
     votes = merge_votes(with_mask)
     lifted = [vv.ids[vv.inside > 0] for vv in with_mask]
     raw = np.unique(np.concatenate(lifted)) if lifted else np.empty(0, np.int64)
@@ -79,7 +96,7 @@ def run_query(positions, views: list[RenderedView], text: str, segmenter, cfg: Q
         pure = votes.ids[share >= cfg.purity]
         lifted = [p[np.isin(p, pure, assume_unique=True)] for p in lifted]
         stages["purity"] = np.unique(np.concatenate(lifted)) if lifted else raw[:0]
-    t["lift"] = time.perf_counter() - t0
+    t["lift"] = t.get("lift", 0.0) + time.perf_counter() - t0
 
     t0 = time.perf_counter()
     if cfg.fusion:
@@ -127,4 +144,4 @@ def run_query(positions, views: list[RenderedView], text: str, segmenter, cfg: Q
 
     scored = sorted(((_score(f, votes), f) for f in finals), key=lambda sf: (-sf[0], -len(sf[1])))
     inst = [Instance3D(r, f, s) for r, (s, f) in enumerate(scored)]
-    return QueryResult(text, inst, len(with_mask), masks, t, stages)
+    return QueryResult(text, inst, len(with_mask), masks, t, stages, [c.index for c in cands])

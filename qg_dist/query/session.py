@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
@@ -14,7 +15,8 @@ from qg_dist.cameras.model import Camera
 from qg_dist.config import Config
 from qg_dist.errors import QGInputError
 from qg_dist.query.outputs import result_rows, write_query_outputs, write_table
-from qg_dist.query.pipeline import QueryResult, run_query
+from qg_dist.query.checkpoint import RunCache, ViewCandidates, ViewTotals
+from qg_dist.query.pipeline import QueryResult, reduce_query
 from qg_dist.query.views import RenderedView, query_view_indices, render_views
 from qg_dist.scene.model import GaussianScene
 from qg_dist.segment.base import SegView
@@ -63,16 +65,30 @@ def make_segmenter(cfg: Config, scene, *, labels_path=None, instances_path=None,
 
 @dataclass
 class QuerySession:
+    """Render the query views once, segment and lift them for every query, then reduce query by query.
+
+    With a ``run_cache`` (qg_dist/query/checkpoint.py) every rendered view and every (query, view)
+    candidate set is persisted as it is made: a job killed half-way resumes from what it left (only the
+    missing views are rendered and segmented), and a later job on the same scene and cameras starts warm
+    from the cached views. Views are taken ``view_batch`` at a time, so at most one batch of renders is in
+    memory beside the sparse candidates (when a cache holds the renders; without one they stay in memory
+    for the previews)."""
+
     scene: GaussianScene  # or a TileStore: rendered through its tiles, positions read tile by tile
     cameras: list[Camera]
     cfg: Config
     segmenter: object
-    views: list[RenderedView] | None = None
     render_seconds: float = 0.0
     tile_cache: object = None  # qg_dist.tiles.cache.TileCache for a store (shared by renders and labels)
     executor: str = "local"  # local: in-process; ray: tile actors on a Ray cluster (stores only)
     address: str | None = None  # Ray address for executor "ray" (None/auto: local or the running cluster)
+    run_cache: RunCache | None = None  # persisted views and candidates (resume, warm start); None: memory only
+    seg_key: str = ""  # segmenter identity (checkpoint.segmenter_identity): part of every candidate's key
+    view_batch: int = 8  # views rendered, segmented and persisted together
     _positions: object = None
+    _views: dict = field(default_factory=dict)  # camera index -> RenderedView kept in memory
+    _totals: dict = field(default_factory=dict)  # camera index -> ViewTotals
+    ray_stats: dict = field(default_factory=dict)  # executor "ray": actors' and reducers' peak RSS (run.json)
 
     @property
     def positions(self):
@@ -85,51 +101,219 @@ class QuerySession:
                                else ArrayPositions(self.scene.positions))
         return self._positions
 
-    def render(self, progress: bool = True) -> list[RenderedView]:
-        if self.views is None:
-            idx = query_view_indices(len(self.cameras), holdout_every=self.cfg.query.holdout_every,
-                                     limit=self.cfg.query.views)
-            if not idx:
-                raise QGInputError(None, f"no query views: {len(self.cameras)} camera(s), all held out "
-                                         f"(every {self.cfg.query.holdout_every}th)")
-            t0 = time.perf_counter()
-            if self.executor == "ray":
-                from qg_dist.dist.executor import RayExecutor
-                from qg_dist.store.reader import TileStore
+    def view_indices(self) -> list[int]:
+        idx = query_view_indices(len(self.cameras), holdout_every=self.cfg.query.holdout_every,
+                                 limit=self.cfg.query.views)
+        if not idx:
+            raise QGInputError(None, f"no query views: {len(self.cameras)} camera(s), all held out "
+                                     f"(every {self.cfg.query.holdout_every}th)")
+        return idx
 
-                if not isinstance(self.scene, TileStore):
-                    raise QGInputError(None, "--executor ray needs a tile store (qg tile SCENE --out STORE.zarr)")
-                with RayExecutor(self.scene.url, address=self.address, backend=self.cfg.render.backend) as ex:
-                    self.views = ex.render_views(self.cameras, idx)
-            else:
-                self.views = render_views(self.scene, self.cameras, idx, backend=self.cfg.render.backend,
-                                          progress=progress, cache=self.tile_cache)
-            self.render_seconds = time.perf_counter() - t0
-        return self.views
+    # -- views -------------------------------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def _renderer(self, progress: bool):
+        """A function rendering a list of camera indices, open for the whole job: Ray actors start on the
+        first call (a job whose views are all cached starts none) and live across view batches."""
+        if self.executor == "ray":
+            from qg_dist.store.reader import TileStore
+
+            if not isinstance(self.scene, TileStore):
+                raise QGInputError(None, "--executor ray needs a tile store (qg tile SCENE --out STORE.zarr)")
+        with contextlib.ExitStack() as stack:
+            ex = []
+
+            def render(idx: list[int]) -> list[RenderedView]:
+                if self.executor != "ray":
+                    return render_views(self.scene, self.cameras, idx, backend=self.cfg.render.backend,
+                                        progress=False, cache=self.tile_cache)
+                if not ex:
+                    from qg_dist.dist.executor import RayExecutor
+
+                    ex.append(stack.enter_context(RayExecutor(self.scene.url, address=self.address,
+                                                              backend=self.cfg.render.backend)))
+                return ex[0].render_views(self.cameras, idx)
+
+            yield render
+        if ex:  # the actors are gone: keep what they reported (run.json)
+            mib = 1 << 20
+            self.ray_stats["actors"] = [
+                {"node": i["node"], "tiles": len(i["tiles"]), "loads": i["loads"], "renders": i["renders"],
+                 "peak_rss_mib": round(i["peak_rss_bytes"] / mib, 1)} for i in ex[0].final_info]
+            self.ray_stats["actor_memory_declared_mib"] = round(ex[0].declared_memory / mib, 1)
+
+    def view(self, index: int) -> RenderedView:
+        """The RenderedView of camera ``index``: from memory, the run cache, or rendered now."""
+        v = self._views.get(index)
+        if v is None and self.run_cache is not None:
+            v = self.run_cache.view(index, self.cameras[index])
+        if v is None:
+            with self._renderer(False) as render:
+                v = render([index])[0]
+            if self.run_cache is not None:
+                self.run_cache.put_view(v)
+        return v
+
+    def render(self, progress: bool = True) -> list[RenderedView]:
+        """Every query view, rendered (or loaded from the run cache), kept in memory."""
+        idx = self.view_indices()
+        missing = [i for i in idx if i not in self._views]
+        if self.run_cache is not None:
+            for i in list(missing):
+                v = self.run_cache.view(i, self.cameras[i])
+                if v is not None:
+                    self._views[i] = v
+                    missing.remove(i)
+        if missing:
+            t0 = time.perf_counter()
+            with self._renderer(progress) as render:
+                for v in render(missing):
+                    self._views[v.index] = v
+                    if self.run_cache is not None:
+                        self.run_cache.put_view(v)
+            self.render_seconds += time.perf_counter() - t0
+        return [self._views[i] for i in idx]
+
+    @property
+    def views(self) -> list[RenderedView] | None:
+        return [self._views[i] for i in self.view_indices()] if self._views else None
+
+    # -- candidates --------------------------------------------------------------------------------------
+
+    def _cached_candidates(self, texts: list[str], idx: list[int], cands: dict) -> list[int]:
+        """Load what the run cache holds into ``cands``; return the views still missing a query."""
+        rc, todo = self.run_cache, []
+        for i in idx:
+            cam = self.cameras[i]
+            if rc is None or not all(rc.has_candidates(self.seg_key, q, cam) for q in texts):
+                todo.append(i)
+                continue
+            totals = self._totals.get(i) or rc.totals(cam)
+            got = None if totals is None else [rc.candidates(self.seg_key, q, i, cam, totals) for q in texts]
+            if got is None or any(g is None for g in got):
+                todo.append(i)
+                continue
+            self._totals[i] = totals
+            for q, g in zip(texts, got):
+                cands[(q, i)] = g
+        return todo
+
+    def candidates(self, texts: list[str], progress: bool = True) -> tuple[dict, dict]:
+        """(ViewCandidates per (query, view index), seconds per stage) for every query view: loaded from
+        the run cache where a previous run made them, else rendered, segmented, lifted and persisted view
+        batch by view batch."""
+        idx = self.view_indices()
+        cands: dict = {}
+        secs = {"segment": 0.0, "lift": 0.0}
+        todo = self._cached_candidates(texts, idx, cands)
+        keep = self.run_cache is None  # without a cache the previews need the renders in memory
+        bar = tqdm(total=len(idx), initial=len(idx) - len(todo), desc="views", unit="view",
+                   disable=not progress or not todo)
+        with self._renderer(progress) as render:
+            for s in range(0, len(todo), self.view_batch):
+                batch = todo[s:s + self.view_batch]
+                views, need = {}, []
+                for i in batch:
+                    v = self._views.get(i) or (self.run_cache.view(i, self.cameras[i]) if self.run_cache else None)
+                    if v is None:
+                        need.append(i)
+                    else:
+                        views[i] = v
+                if need:
+                    t0 = time.perf_counter()
+                    for v in render(need):
+                        views[v.index] = v
+                        if self.run_cache is not None:
+                            self.run_cache.put_view(v)
+                    self.render_seconds += time.perf_counter() - t0
+                seg_views = [views[i] for i in batch]
+                self._segment_batch(texts, seg_views, cands, secs)
+                if keep:
+                    self._views.update(views)
+                bar.update(len(batch))
+        bar.close()
+        return cands, secs
+
+    def _segment_batch(self, texts: list[str], views: list[RenderedView], cands: dict, secs: dict) -> None:
+        sv = [SegView(v.name, v.rgb, v.camera, v.index) for v in views]
+        t0 = time.perf_counter()
+        prepare = getattr(self.segmenter, "prepare", None)
+        if prepare is not None:  # e.g. annotations: one label render per view for every query of the batch
+            prepare(sv, texts)
+        secs["segment"] += time.perf_counter() - t0
+        for v in views:
+            if v.index not in self._totals:
+                self._totals[v.index] = ViewTotals.of_view(v)
+                if self.run_cache is not None:
+                    self.run_cache.put_totals(v.camera, self._totals[v.index])
+        for q in texts:
+            t0 = time.perf_counter()
+            masks = [r.mask for r in self.segmenter.segment(sv, q)]
+            t1 = time.perf_counter()
+            for v, m in zip(views, masks):
+                c = ViewCandidates.of_view(v, m, self._totals[v.index])
+                cands[(q, v.index)] = c
+                if self.run_cache is not None:
+                    self.run_cache.put_candidates(self.seg_key, q, v.camera, c)
+            secs["segment"] += t1 - t0
+            secs["lift"] += time.perf_counter() - t1
+
+    def _reduce(self, texts: list[str], cands: dict, timings: dict, multi: bool):
+        """(text, QueryResult) per query: reducer tasks on Ray for executor "ray", else one by one here."""
+        if self.executor == "ray":
+            from qg_dist.dist.reducer import reduce_on_ray
+
+            from qg_dist.dist.reducer import REDUCER_MEMORY
+
+            rss: dict = {}
+            yield from reduce_on_ray(self.scene.url, texts, cands, self._totals, self.cfg.query, multi=multi,
+                                     timings=timings, address=self.address, peak_rss=rss)
+            if rss:
+                self.ray_stats["reducer_peak_rss_mib"] = round(max(rss.values()) / (1 << 20), 1)
+                self.ray_stats["reducer_memory_declared_mib"] = round(REDUCER_MEMORY / (1 << 20), 1)
+            return
+        idx = self.view_indices()
+        for text in texts:
+            yield text, reduce_query(self.positions, text, [cands[(text, i)] for i in idx], self.cfg.query,
+                                     multi=multi, timings=timings)
+
+    # -- queries -----------------------------------------------------------------------------------------
 
     def query(self, text: str, *, multi: bool = False) -> QueryResult:
-        return run_query(self.positions, self.render(), text, self.segmenter, self.cfg.query, multi=multi)
+        cands, secs = self.candidates([text], progress=False)
+        return reduce_query(self.positions, text, [cands[(text, i)] for i in self.view_indices()],
+                            self.cfg.query, multi=multi, timings=secs)
 
     def run_batch(self, queries: list[str], out_dir: str | Path, *, multi: bool = False,
                   progress: bool = True) -> tuple[list[QueryResult], list[dict]]:
         """Run every query on the shared renders; write the table and per-query files into out_dir."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        self.render(progress)
-        prepare = getattr(self.segmenter, "prepare", None)
-        if prepare is not None:  # e.g. annotations: one label render per view for every query of the batch
-            prepare([SegView(v.name, v.rgb, v.camera, v.index) for v in self.views], queries)
-        results, rows = [], []
-        for text in tqdm(queries, desc="queries", unit="query", disable=not progress or len(queries) < 2):
-            res = self.query(text, multi=multi)
-            write_query_outputs(out, self.scene, self.views, res, cache=self.tile_cache)
+        texts = list(dict.fromkeys(queries))  # a repeated query is computed once
+        cands, secs = self.candidates(texts, progress)
+        idx = self.view_indices()
+        share = {k: v / max(len(texts), 1) for k, v in secs.items()}  # amortised over the batch
+        rows_of, by_text = {}, {}
+        bar = tqdm(total=len(texts), desc="queries", unit="query", disable=not progress or len(texts) < 2)
+        for text, res in self._reduce(texts, cands, share, multi):
+            write_query_outputs(out, self.scene, self.view, res, cache=self.tile_cache)
             # the renders are shared: each row reports the one render pass, amortised over the batch
-            rows += result_rows(res, self.positions, self.render_seconds / max(len(queries), 1))
-            results.append(res)
+            rows_of[text] = result_rows(res, self.positions, self.render_seconds / max(len(texts), 1))
+            res.masks = []  # written into the preview; a batch of many queries does not keep them all
+            by_text[text] = res
+            bar.update()
+        bar.close()
+        results = [by_text[t] for t in queries]
+        rows = [r for t in queries for r in rows_of[t]]
         write_table(out / "instances.parquet", rows)
-        atomic_write_text(out / "run.json", json.dumps({
-            "queries": queries, "multi": multi, "n_gaussians": len(self.positions), "query_views": [v.name for v in self.views],
-            "render_seconds": self.render_seconds, "config": dataclasses.asdict(self.cfg)}, indent=1))
+        info = {"queries": queries, "multi": multi, "n_gaussians": len(self.positions),
+                "query_views": [self.cameras[i].name for i in idx], "render_seconds": self.render_seconds,
+                "config": dataclasses.asdict(self.cfg)}
+        if self.run_cache is not None:
+            info["run_cache"] = self.run_cache.stats()
+        if self.ray_stats:
+            info["ray"] = self.ray_stats
+        atomic_write_text(out / "run.json", json.dumps(info, indent=1))
         return results, rows
 
 
@@ -137,7 +321,7 @@ def summary_lines(results: list[QueryResult]) -> list[str]:
     lines = []
     for r in results:
         if not r.instances:
-            lines.append(f"{r.query!r}: no instance found (matched nothing in {len(r.masks)} views)")
+            lines.append(f"{r.query!r}: no instance found (matched nothing in {len(r.view_indices)} views)")
             continue
         for inst in r.instances:
             lines.append(f"{r.query!r} #{inst.rank}: {len(inst.ids):,} Gaussians, score {inst.score:.3f}, "

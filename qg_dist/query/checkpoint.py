@@ -1,0 +1,221 @@
+"""Persisted query views and per-(query, view) candidates: a killed job resumes, a later query starts warm.
+
+    cache = RunCache("OUT/.qg-cache", scene_identity(path, scene), backend="cpu")
+    cache.put_view(rendered)                 # views/<key>.npz: rgb, max_id, max_weight of one camera
+    cache.put_totals(camera, totals)         # views/<key>.totals.npz: Gaussians the view sees, pixels each wins
+    cache.put_candidates(seg_key, text, camera, c)  # candidates/<key>.npz: one query's mask and votes in it
+    cache.view(index, camera) / cache.candidates(seg_key, text, index, camera, totals) -> the object, or None
+
+Keys are SHA-256 digests of everything that decides the content: the scene's identity (file path, size
+and mtime; for a store its URL, root description and index), the camera (intrinsics, pose, name), the
+render backend; candidates add the segmenter's identity and the query text (as the segmenter normalises
+it). A different scene, camera, backend, segmenter setting or query never reads a stale entry. Every file
+is written to a temporary name and renamed, so a driver killed mid-write leaves no partial entry: a re-run
+of the same job loads what is there and computes only the rest (the outputs are keyed by (job, query,
+view), so nothing is counted twice).
+
+Notes: a view costs ~22 bytes per pixel (rgb float16, max_id int64, max_weight float32) plus 16 bytes per
+Gaussian it sees; one query's candidates 16 bytes per Gaussian its mask hits plus one bit per pixel. The cache is plain
+files: delete the folder to drop it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from qg_dist.cameras.model import Camera
+from qg_dist.query.lift import Votes
+from qg_dist.query.views import RenderedView
+from qg_dist.util.atomic import atomic_write_bytes
+
+FORMAT = 1  # bump when the stored layout or the meaning of a key changes
+
+
+@dataclass
+class ViewTotals:
+    """What one view shows whatever the query: the Gaussians winning its pixels and how many each wins."""
+
+    ids: np.ndarray  # [k] int64 sorted
+    total: np.ndarray  # [k] int64
+
+    @classmethod
+    def of_view(cls, v: RenderedView) -> "ViewTotals":
+        ids, _, inv = v.pixel_ids()
+        return cls(ids, np.bincount(inv, minlength=len(ids)).astype(np.int64))
+
+
+@dataclass
+class ViewCandidates:
+    """One query's evidence in one view: the Gaussians its mask's pixels vote for, with their pixel counts,
+    and the (degraded) mask, bit-packed. Sparse: a batch of many queries holds only what each mask hit."""
+
+    index: int  # camera index of the view
+    in_ids: np.ndarray  # [m] int64 sorted: Gaussians winning >= 1 mask pixel
+    in_count: np.ndarray  # [m] int64 mask pixels each wins
+    mask_bits: np.ndarray  # np.packbits of the [H, W] mask
+    shape: tuple[int, int]
+    totals: ViewTotals
+
+    @classmethod
+    def of_view(cls, v: RenderedView, mask: np.ndarray, totals: ViewTotals | None = None) -> "ViewCandidates":
+        if v.max_id.shape != mask.shape:
+            raise ValueError(f"mask shape {mask.shape} differs from the max-weight map's {v.max_id.shape}")
+        ids, valid, inv = v.pixel_ids()
+        inside = np.bincount(inv, weights=mask.ravel()[valid], minlength=len(ids)).astype(np.int64)
+        nz = inside > 0
+        return cls(v.index, ids[nz], inside[nz], np.packbits(mask.ravel()), mask.shape,
+                   totals or ViewTotals.of_view(v))
+
+    @property
+    def mask(self) -> np.ndarray:
+        h, w = self.shape
+        return np.unpackbits(self.mask_bits, count=h * w).reshape(h, w).astype(bool)
+
+    @property
+    def has_mask(self) -> bool:
+        return bool(self.mask_bits.any())
+
+    def votes(self) -> Votes:
+        """Pixels each Gaussian the view sees wins inside and outside the mask (lift.view_votes)."""
+        inside = np.zeros(len(self.totals.ids), np.int64)
+        inside[np.searchsorted(self.totals.ids, self.in_ids)] = self.in_count
+        return Votes(self.totals.ids, inside, self.totals.total - inside)
+
+
+def _digest(*parts) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(p if isinstance(p, bytes) else json.dumps(p, sort_keys=True, default=str).encode())
+        h.update(b"\0")
+    return h.hexdigest()[:32]
+
+
+def camera_identity(cam: Camera) -> list:
+    return [cam.name, cam.width, cam.height, float(cam.fx), float(cam.fy), cam.ppx, cam.ppy,
+            np.asarray(cam.R, np.float64).round(12).tolist(), np.asarray(cam.t, np.float64).round(12).tolist()]
+
+
+def file_identity(path: str | os.PathLike | None) -> list | None:
+    """[absolute path, size, mtime_ns] of a file or folder (None for None); a re-written file is new."""
+    if path is None:
+        return None
+    p = Path(path).resolve()
+    try:
+        st = p.stat()
+    except OSError:
+        return [str(p), None, None]
+    return [str(p), st.st_size, st.st_mtime_ns]
+
+
+def scene_identity(path: str | os.PathLike, scene) -> str:
+    """A digest naming the scene a query runs on: the file's identity, or a store's URL, description and
+    index (a re-imported store with other tiles is another scene)."""
+    from qg_dist.store.reader import TileStore
+
+    if isinstance(scene, TileStore):
+        idx = scene.index
+        arrays = b"".join(np.ascontiguousarray(a).tobytes() for a in (idx.count, idx.ghost_count))
+        return _digest("store", scene.url, scene.attrs, arrays)
+    return _digest("file", file_identity(path), len(scene))
+
+
+def _npz_bytes(**arrays) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _load_npz(path: Path) -> dict | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        return None
+    except Exception:  # a damaged entry (disk full, foreign file): recompute it
+        return None
+
+
+class RunCache:
+    def __init__(self, root: str | os.PathLike, scene_id: str, *, backend: str):
+        self.root = Path(root)
+        self.scene_id = scene_id
+        self.backend = backend
+        self.views_loaded = self.views_stored = self.candidates_loaded = self.candidates_stored = 0
+
+    def view_key(self, cam: Camera) -> str:
+        return _digest(FORMAT, "view", self.scene_id, self.backend, camera_identity(cam))
+
+    def _view_path(self, cam: Camera) -> Path:
+        return self.root / "views" / f"{self.view_key(cam)}.npz"
+
+    def _cand_path(self, seg_key: str, text: str, cam: Camera) -> Path:
+        return self.root / "candidates" / f"{_digest(FORMAT, 'cand', self.view_key(cam), seg_key, text)}.npz"
+
+    # -- views -------------------------------------------------------------------------------------------
+
+    def view(self, index: int, cam: Camera) -> RenderedView | None:
+        z = _load_npz(self._view_path(cam))
+        if z is None or z["max_id"].shape != (cam.height, cam.width):
+            return None
+        self.views_loaded += 1
+        return RenderedView(index, cam, z["rgb"].astype(np.float32), z["max_id"].astype(np.int64),
+                            z["max_weight"].astype(np.float32))
+
+    def has_view(self, cam: Camera) -> bool:
+        return self._view_path(cam).is_file()
+
+    def put_view(self, v: RenderedView) -> None:
+        atomic_write_bytes(self._view_path(v.camera), _npz_bytes(
+            rgb=v.rgb.astype(np.float16), max_id=v.max_id.astype(np.int64), max_weight=v.max_weight.astype(np.float32)))
+        self.views_stored += 1
+
+    # -- per-view totals and per-(query, view) candidates ----------------------------------------------
+
+    def _totals_path(self, cam: Camera) -> Path:
+        return self.root / "views" / f"{self.view_key(cam)}.totals.npz"
+
+    def totals(self, cam: Camera) -> ViewTotals | None:
+        z = _load_npz(self._totals_path(cam))
+        return None if z is None else ViewTotals(z["ids"], z["total"])
+
+    def put_totals(self, cam: Camera, t: ViewTotals) -> None:
+        atomic_write_bytes(self._totals_path(cam), _npz_bytes(ids=t.ids, total=t.total))
+
+    def candidates(self, seg_key: str, text: str, index: int, cam: Camera, totals: ViewTotals) -> ViewCandidates | None:
+        z = _load_npz(self._cand_path(seg_key, text, cam))
+        if z is None:
+            return None
+        self.candidates_loaded += 1
+        return ViewCandidates(index, z["in_ids"], z["in_count"], z["mask"], tuple(int(s) for s in z["shape"]), totals)
+
+    def has_candidates(self, seg_key: str, text: str, cam: Camera) -> bool:
+        return self._cand_path(seg_key, text, cam).is_file()
+
+    def put_candidates(self, seg_key: str, text: str, cam: Camera, c: ViewCandidates) -> None:
+        atomic_write_bytes(self._cand_path(seg_key, text, cam), _npz_bytes(
+            in_ids=c.in_ids, in_count=c.in_count, mask=c.mask_bits, shape=np.asarray(c.shape, np.int64)))
+        self.candidates_stored += 1
+
+    def stats(self) -> dict:
+        return {"cache": str(self.root), "views_loaded": self.views_loaded, "views_rendered": self.views_stored,
+                "candidates_loaded": self.candidates_loaded, "candidates_computed": self.candidates_stored}
+
+
+def segmenter_identity(seg_cfg, **paths) -> str:
+    """A digest of the segmenter's settings and of the files it reads (labels, instances, a masks folder
+    with every file in it, a models folder): candidates made with other inputs are never reused."""
+    import dataclasses
+
+    ident = {k: file_identity(v) for k, v in sorted(paths.items()) if v is not None}
+    masks = paths.get("masks_dir")
+    if masks is not None and Path(masks).is_dir():
+        ident["masks_files"] = sorted([str(p.relative_to(masks)), *file_identity(p)[1:]]
+                                      for p in Path(masks).rglob("*") if p.is_file())
+    return _digest(FORMAT, "segmenter", dataclasses.asdict(seg_cfg), ident)
