@@ -100,6 +100,7 @@ def main() -> int:
     ap.add_argument("--data", default="/tmp/qg_store_bench")
     ap.add_argument("--width", type=int, default=960)
     ap.add_argument("--height", type=int, default=540)
+    ap.add_argument("--query", default="building", help="the text `qg query` asks for on the whole-city view")
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--child", choices=["store", "mono"], help=argparse.SUPPRESS)
     ap.add_argument("--path", help=argparse.SUPPRESS)
@@ -119,7 +120,8 @@ def main() -> int:
             subprocess.run(QG + ["synth", "city", "--gaussians", str(n), "--out", str(d), "-q"], cwd=ROOT, check=True)
         if not store.exists():
             subprocess.run(QG + ["tile", str(d / "scene.ply"), "--out", str(store), "--max-per-tile",
-                                 str(args.max_per_tile)], cwd=ROOT, check=True, stderr=subprocess.DEVNULL)
+                                 str(args.max_per_tile), "--labels", str(d / "labels.npy")], cwd=ROOT, check=True,
+                           stderr=subprocess.DEVNULL)
         cams = data / f"aerial_{n}.json"
         nadir_camera(store, cams, args.width, args.height)
         timing = data / f"timing_{n}.json"  # + the synth city's first oblique aerial view, at the same size
@@ -139,6 +141,15 @@ def main() -> int:
             _, _, tout = run_child([PY, str(Path(__file__).resolve()), "--child", key, "--path", str(path),
                                     "--cameras", str(timing)])
             r[f"{key}_time"] = json.loads(tout.strip().splitlines()[-1])
+        # qg query on the same whole-city view (camera 0 is held out, so a copy of it goes first)
+        qcams = data / f"query_{n}.json"
+        one = json.loads(cams.read_text())
+        qcams.write_text(json.dumps([dict(one[0], img_name="heldout", id=0)] + [dict(one[0], id=1)]))
+        for key, path in (("store", store), ("mono", d / "scene.ply")):
+            extra = ["--instances", str(d / "instances.json")] if key == "store" else []
+            rss, wall, _ = run_child(QG + ["query", str(path), args.query, "--cameras", str(qcams), *extra,
+                                           "--out", str(data / f"query_{key}_{n}")])
+            r[f"{key}_qrss"], r[f"{key}_qwall"] = rss, wall
         a = np.load(data / f"out_mono_{n}" / "aerial_all.npz")
         b = np.load(data / f"out_store_{n}" / "aerial_all.npz")
         r["ids_equal"] = float((a["max_id"] == b["max_id"]).mean())
@@ -171,12 +182,20 @@ def main() -> int:
             lines.append(f"| {r['n']:,} | {st['view']} | {st['render_s']:.2f} | {mo['render_s']:.2f} ({mo['load_s']:.1f}) | "
                          f"{st['render_s'] / mo['render_s']:.1f}x | {st['rendered']} / {culled} | "
                          f"{culled / max(st['tiles'], 1):.1%} |")
+    lines += ["", f"`qg query` of {args.query!r} on the same whole-city view (annotations segmenter; the label render "
+                  "rides along with the image pass), peak RSS of the whole child process:", "",
+              "| N | STORE query peak RSS MiB | SCENE query peak RSS MiB | STORE wall s | SCENE wall s |",
+              "| --- | --- | --- | --- | --- |"]
+    for r in rows:
+        lines.append(f"| {r['n']:,} | {r['store_qrss']:.0f} | {r['mono_qrss']:.0f} | {r['store_qwall']:.1f} | "
+                     f"{r['mono_qwall']:.1f} |")
     if len(rows) >= 2:
         a, b = rows[0], rows[-1]
-        lines += ["", f"RSS growth {a['n']:,} -> {b['n']:,}: STORE x{b['store_rss'] / a['store_rss']:.2f} "
-                      f"(target <= 1.5), SCENE x{b['mono_rss'] / a['mono_rss']:.2f}."]
+        lines += ["", f"RSS growth {a['n']:,} -> {b['n']:,}: `qg render` STORE x{b['store_rss'] / a['store_rss']:.2f} "
+                      f"(target <= 1.5), SCENE x{b['mono_rss'] / a['mono_rss']:.2f}; `qg query` STORE "
+                      f"x{b['store_qrss'] / a['store_qrss']:.2f} (target <= 1.5), SCENE x{b['mono_qrss'] / a['mono_qrss']:.2f}."]
     lines += ["", "A single view reads each tile once, so `qg render` keeps no tile cache for one view; with several "
-                  "views it keeps up to `--tile-cache-mb` (default 512) of loaded tiles between views (LRU)."]
+                  "views it keeps up to `--tile-cache-mb` (default 256) of loaded tiles between views (LRU)."]
     text = "\n".join(lines) + "\n"
     print(text)
     if not args.no_write:

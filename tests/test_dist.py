@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -97,3 +99,15 @@ def test_tile_actor_crash_mid_render_gives_identical_views(cluster, indoor_store
         ref = RenderResult.from_partial(render_store(store, cams[v.index]))
         np.testing.assert_array_equal(v.max_id, ref.max_id)
         np.testing.assert_allclose(v.rgb, ref.rgb, rtol=0, atol=1e-6)
+
+
+def test_peak_sampler_sees_private_allocations_while_they_live():
+    from qg_dist.dist.memory import PeakSampler, private_rss_bytes
+
+    base = private_rss_bytes()
+    with PeakSampler() as s:
+        a = np.ones(200 << 17)  # 200 MiB of float64, written so the pages are resident
+        time.sleep(0.05)
+        del a
+    assert s.peak - base > 150 << 20
+    assert private_rss_bytes() - base < 100 << 20  # freed: the peak is a peak, not the current size

@@ -86,7 +86,12 @@ def test_footprints_cover_every_pixel_a_tile_touches(seed, inside, big):
     touched = (full.transmittance < 1) | (full.max_id >= 0)
     lo, hi = scene.positions.min(0), scene.positions.max(0)
     smax = float(np.exp(scene.scales.max()))
-    for rect in (splat_footprint(scene.positions, scene.scales, cam), index_footprint(lo, hi, smax, cam)):
+    from qg_dist.tiles.drawn import footprint_fast
+
+    ref = splat_footprint(scene.positions, scene.scales, cam)
+    # the numba footprint (what render_tile uses) is the reference's rect, to the pixel
+    assert footprint_fast(scene.positions, np.exp(scene.scales.astype(np.float64).max(axis=1)), cam) == ref
+    for rect in (ref, index_footprint(lo, hi, smax, cam)):
         if rect is None:
             assert not touched.any()
             continue

@@ -35,8 +35,8 @@ def add_query_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--executor", choices=["local", "ray"], default="local",
                    help="local (in-process, default) or ray (tile actors; SCENE must be a tile store)")
     p.add_argument("--address", default=None, help="--executor ray: Ray address (auto, ray://HOST:10001, ...)")
-    p.add_argument("--tile-cache-mb", type=float, default=512, metavar="MB",
-                   help="STORE: most MB of loaded tiles kept between views (default 512; 0: none)")
+    p.add_argument("--tile-cache-mb", type=float, default=256, metavar="MB",
+                   help="STORE: most MB of loaded tiles kept between views (default 256; 0: none)")
     p.add_argument("--cache", metavar="DIR",
                    help="where rendered views and per-(query, view) candidates persist (default OUT/.qg-cache): "
                         "a killed job re-run with the same arguments resumes; other jobs pointing at the same "

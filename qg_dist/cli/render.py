@@ -31,8 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--every", type=int, default=1, metavar="K", help="render every K-th camera only")
     p.add_argument("--scale", type=float, default=1.0, help="resolution factor applied to every camera")
     p.add_argument("--contact-sheet", metavar="PNG", help="also write an overview sheet of all rendered views")
-    p.add_argument("--tile-cache-mb", type=float, default=512, metavar="MB",
-                   help="STORE: most MB of loaded tiles kept between views (default 512; 0: none; one view: none)")
+    p.add_argument("--tile-cache-mb", type=float, default=256, metavar="MB",
+                   help="STORE: most MB of loaded tiles kept between views (default 256; 0: none; one view: none)")
     add_config_arg(p)
     p.set_defaults(run=run)
 

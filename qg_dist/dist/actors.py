@@ -12,6 +12,7 @@ a time: memory one float64 frame plus one partial.
 from __future__ import annotations
 
 import os
+import time
 from collections import OrderedDict
 
 import numpy as np
@@ -34,7 +35,10 @@ class TileWorker:
         self.storage_options = storage_options
         self._store = None
         self._cache: OrderedDict[int, object] = OrderedDict()
+        self._ghost_labels: dict = {}  # tile id -> its ghosts' labels (label channels, LabelSets)
         self.n_loads = self.n_renders = 0
+        self.load_s = self.render_s = 0.0  # seconds spent loading tiles / rendering them
+        self.peak_private = 0  # bytes: the largest private RSS seen during a render call (memory.py)
 
     @property
     def store(self):
@@ -49,7 +53,9 @@ class TileWorker:
             raise ValueError(f"tile {t} is not owned by this actor")
         tile = self._cache.get(t)
         if tile is None:
+            t0 = time.perf_counter()
             tile = self.store.load_tile(t)
+            self.load_s += time.perf_counter() - t0
             self.n_loads += 1
             self._cache[t] = tile
             while len(self._cache) > self.cache_tiles:
@@ -58,19 +64,26 @@ class TileWorker:
             self._cache.move_to_end(t)
         return tile
 
-    def render(self, t: int, cams: list[Camera]):
+    def render(self, t: int, cams: list[Camera], label_sets=None):
         """Partials (TilePartial | None) of tile ``t`` for each camera of ``cams``: one load, every view.
-        Returned as separate objects (the caller asks for ``num_returns=len(cams)``)."""
+        Returned as separate objects (the caller asks for ``num_returns=len(cams)``). ``label_sets``
+        (qg_dist.segment.annotations.LabelSets): label channels blended in the same pass."""
+        from qg_dist.dist.memory import PeakSampler
         from qg_dist.tiles.tile_render import render_tile
 
-        tile = self._tile(int(t))
-        if self.crash_marker and int(t) == min(self.tiles) and not os.path.exists(self.crash_marker):
-            open(self.crash_marker, "w").close()
-            os._exit(1)
-        out = []
-        for cam in cams:
-            out.append(render_tile(tile, cam, backend=self.backend, device=self.device))
-            self.n_renders += 1
+        with PeakSampler() as mem:
+            tile = self._tile(int(t))
+            if self.crash_marker and int(t) == min(self.tiles) and not os.path.exists(self.crash_marker):
+                open(self.crash_marker, "w").close()
+                os._exit(1)
+            feats = None if label_sets is None else label_sets.of_tile(self.store, tile, self._ghost_labels)
+            out = []
+            t0 = time.perf_counter()
+            for cam in cams:
+                out.append(render_tile(tile, cam, backend=self.backend, device=self.device, features=feats))
+                self.n_renders += 1
+            self.render_s += time.perf_counter() - t0
+        self.peak_private = max(self.peak_private, mem.peak)
         return out[0] if len(out) == 1 else tuple(out)
 
     def positions(self, ids: np.ndarray) -> np.ndarray:
@@ -85,20 +98,18 @@ class TileWorker:
     def info(self) -> dict:
         import ray
 
+        from qg_dist.dist.memory import peak_rss_bytes
+
         return {"pid": os.getpid(), "node": ray.get_runtime_context().get_node_id(), "tiles": sorted(self.tiles),
-                "loads": self.n_loads, "renders": self.n_renders, "peak_rss_bytes": peak_rss_bytes()}
+                "loads": self.n_loads, "renders": self.n_renders, "load_s": self.load_s, "render_s": self.render_s,
+                "peak_private_bytes": self.peak_private,
+                "peak_rss_bytes": peak_rss_bytes()}
 
 
-def peak_rss_bytes() -> int:
-    """This process's peak resident set size so far (Linux ru_maxrss is in KiB)."""
-    import resource
-
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
-
-
-def composite_view(height: int, width: int, refs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(rgb [H, W, 3] float32, max_id [H, W] int64, max_weight [H, W] float32) of the partials ``refs``
-    (ObjectRefs of TilePartial | None, front to back), black background: what ``render_store`` gives."""
+def composite_view(height: int, width: int, refs: list):
+    """(rgb [H, W, 3] float32, max_id [H, W] int64, max_weight [H, W] float32, feature [H, W, S] | None,
+    alpha [H, W] | None) of the partials ``refs`` (ObjectRefs of TilePartial | None, front to back), black
+    background: what ``render_store`` gives (feature and alpha when the partials carry label channels)."""
     import ray
 
     from qg_dist.render.types import RenderResult
@@ -109,4 +120,6 @@ def composite_view(height: int, width: int, refs: list) -> tuple[np.ndarray, np.
         acc.add(tp)
         del tp
     r = RenderResult.from_partial(acc.result())
-    return r.rgb, r.max_id, r.max_weight
+    if r.feature is None:
+        return r.rgb, r.max_id, r.max_weight, None, None
+    return r.rgb, r.max_id, r.max_weight, r.feature, r.alpha

@@ -11,9 +11,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 BYTES_PER_GAUSSIAN = 250  # a loaded degree-3 tile row (qg_dist.store.reader Notes)
-RENDER_BYTES_PER_GAUSSIAN = 250  # projection / sort working arrays of one render pass
+MEMO_BYTES_PER_GAUSSIAN = 200  # what a loaded tile's first render memoises (qg_dist.tiles.drawn)
+RENDER_BYTES_PER_GAUSSIAN = 500  # one render's projection / sort arrays + the load's transient copy
 PARTIAL_BYTES_PER_PIXEL = 40  # float32 colour, T, depth, max weight + int64 id
-BASE_BYTES = 400 << 20  # the Python worker with numpy, numba, zarr imported
+FEATURE_BYTES_PER_PIXEL = 4  # per label channel carried by the render pass
+BASE_BYTES = 450 << 20  # the Python worker with numpy, numba, zarr, ray imported (measured ~420 MiB)
 
 
 @dataclass(frozen=True)
@@ -33,12 +35,16 @@ class ActorBudget:
         if self.num_gpus < 0 or self.cache_tiles < 1:
             raise ValueError("num_gpus must be >= 0 and cache_tiles >= 1")
 
-    def actor_memory(self, max_tile_gaussians: int, max_ghosts: int, pixels_per_batch: int) -> int:
-        """Bytes one tile actor may use: its cache, one render, the partials of one batch of views."""
+    def actor_memory(self, max_tile_gaussians: int, max_ghosts: int, pixels_per_batch: int,
+                     channels: int = 0) -> int:
+        """Bytes one tile actor may use: its cache (tiles and their render memo), one render, the partials
+        of one batch of views (with ``channels`` label channels each)."""
         rows = int(max_tile_gaussians) + int(max_ghosts)
-        return int(BASE_BYTES + self.cache_tiles * rows * BYTES_PER_GAUSSIAN + rows * RENDER_BYTES_PER_GAUSSIAN
-                   + pixels_per_batch * PARTIAL_BYTES_PER_PIXEL)
+        return int(BASE_BYTES + self.cache_tiles * rows * (BYTES_PER_GAUSSIAN + MEMO_BYTES_PER_GAUSSIAN)
+                   + rows * RENDER_BYTES_PER_GAUSSIAN
+                   + pixels_per_batch * (PARTIAL_BYTES_PER_PIXEL + channels * FEATURE_BYTES_PER_PIXEL))
 
-    def compositor_memory(self, pixels_per_view: int) -> int:
+    def compositor_memory(self, pixels_per_view: int, channels: int = 0) -> int:
         """Bytes of one compositor task: a float64 frame accumulator and one partial at a time."""
-        return int(BASE_BYTES + pixels_per_view * (2 * 48 + PARTIAL_BYTES_PER_PIXEL))
+        per_px = 2 * 48 + PARTIAL_BYTES_PER_PIXEL + channels * (8 + FEATURE_BYTES_PER_PIXEL) * 2
+        return int(BASE_BYTES + pixels_per_view * per_px)

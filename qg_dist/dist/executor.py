@@ -92,21 +92,24 @@ class RayExecutor:
 
     # -- actors ------------------------------------------------------------------------------------------
 
-    def _actor_options(self, pixels_per_batch: int) -> dict:
+    def _actor_options(self, pixels_per_batch: int, channels: int = 0) -> dict:
         idx = self.store.index
         b = self.budget
         opts = dict(num_cpus=b.num_cpus, scheduling_strategy="SPREAD", max_restarts=b.max_restarts, max_task_retries=b.max_task_retries,
-                    memory=b.actor_memory(int(idx.count.max()), int(idx.ghost_count.max()), pixels_per_batch))
+                    memory=b.actor_memory(int(idx.count.max()), int(idx.ghost_count.max()), pixels_per_batch,
+                                          channels))
         if self.has_gpu and b.num_gpus > 0:
             opts["num_gpus"] = b.num_gpus
         return opts
 
-    def actors(self, pixels_per_batch: int = 0) -> list:
+    def actors(self, pixels_per_batch: int = 0, channels: int = 0) -> list:
+        """The tile actors, started on first use with the memory a batch of ``pixels_per_batch`` pixels
+        (and ``channels`` label channels) needs."""
         if self._actors is None:
             ray = _ray()
             from qg_dist.dist.actors import TileWorker
 
-            opts = self._actor_options(pixels_per_batch)
+            opts = self._actor_options(pixels_per_batch, channels)
             self.declared_memory = opts["memory"]
             cls = ray.remote(TileWorker).options(**opts)
             device = "cuda" if self.has_gpu and self.backend == "torch" else None
@@ -141,26 +144,28 @@ class RayExecutor:
 
     # -- rendering ---------------------------------------------------------------------------------------
 
-    def render_views(self, cams: list[Camera], indices: list[int], *, progress: bool = False) -> list[RenderedView]:
+    def render_views(self, cams: list[Camera], indices: list[int], *, progress: bool = False,
+                     label_sets=None) -> list[RenderedView]:
         """RenderedView of ``cams[i]`` for each i in ``indices`` (in that order): image + max-weight map,
-        equal to ``render_store`` per camera."""
+        equal to ``render_store`` per camera; with ``label_sets`` (LabelSets) also its label channels."""
         indices = [int(i) for i in indices]
         self.stats = {}  # views, tile_calls, partials, tiles_skipped (summed over batches) of this call
         out: list[RenderedView] = []
         for s in range(0, len(indices), self.view_batch):
-            out += self._render_batch(cams, indices[s:s + self.view_batch])
+            out += self._render_batch(cams, indices[s:s + self.view_batch], label_sets)
             if progress:
                 print(f"rendered {len(out)}/{len(indices)} views", flush=True)
         return out
 
-    def _render_batch(self, cams: list[Camera], indices: list[int]) -> list[RenderedView]:
+    def _render_batch(self, cams: list[Camera], indices: list[int], label_sets=None) -> list[RenderedView]:
         from qg_dist.dist.actors import composite_view
         from qg_dist.store.order import camera_order
         from qg_dist.tiles.tile_render import tile_index_footprint
 
         ray = _ray()
         batch = [cams[i] for i in indices]
-        actors = self.actors(sum(c.width * c.height for c in batch))
+        nch = 0 if label_sets is None else len(label_sets.sets)
+        actors = self.actors(sum(c.width * c.height for c in batch), nch)
         tree, index = self.store.tree, self.store.index
         # which views each tile reaches, from the index alone (tiles no view reaches are never loaded)
         reach: dict[int, list[int]] = defaultdict(list)
@@ -178,7 +183,7 @@ class RayExecutor:
             if key not in cams_ref:
                 cams_ref[key] = ray.put([batch[v] for v in views])
             a = actors[int(self.owner[t])]
-            refs = a.render.options(num_returns=len(views)).remote(t, cams_ref[key])  # ... views inside
+            refs = a.render.options(num_returns=len(views)).remote(t, cams_ref[key], label_sets)  # ... views inside
             refs = [refs] if len(views) == 1 else list(refs)
             for v, r in zip(views, refs):
                 part[(v, t)] = r
@@ -188,7 +193,7 @@ class RayExecutor:
                 _, pending = ray.wait(pending, num_returns=len(pending) - self.max_in_flight + 1)
         comp = ray.remote(composite_view).options(
             num_cpus=self.budget.compositor_cpus,
-            memory=self.budget.compositor_memory(max(c.width * c.height for c in batch)),
+            memory=self.budget.compositor_memory(max(c.width * c.height for c in batch), nch),
             max_retries=3)
         results: dict[int, object] = {}
         pending_c: dict = {}
@@ -207,8 +212,8 @@ class RayExecutor:
             self.stats[k] = self.stats.get(k, 0) + n
         out = []
         for v, i in enumerate(indices):
-            rgb, max_id, max_weight = results[v]
-            out.append(RenderedView(i, cams[i], rgb, max_id, max_weight))
+            rgb, max_id, max_weight, feature, alpha = results[v]
+            out.append(RenderedView(i, cams[i], rgb, max_id, max_weight, feature, alpha))
         return out
 
     # -- id lookups --------------------------------------------------------------------------------------

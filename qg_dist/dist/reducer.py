@@ -25,20 +25,21 @@ def _reduce_task(store_url: str, storage_options, text: str, totals: dict, spars
     from qg_dist.query.positions import StorePositions
     from qg_dist.store.reader import open_store
 
-    from qg_dist.dist.actors import peak_rss_bytes
+    from qg_dist.dist.memory import PeakSampler
 
-    store = open_store(store_url, storage_options=storage_options)
-    cands = [ViewCandidates(i, ids, cnt, bits, shape, totals[i]) for i, ids, cnt, bits, shape in sparse]
-    res = reduce_query(StorePositions(store, cache_bytes=POSITIONS_CACHE_BYTES), text, cands, cfg, multi=multi,
-                       timings=timings)
-    return text, res, peak_rss_bytes()
+    with PeakSampler() as mem:
+        store = open_store(store_url, storage_options=storage_options)
+        cands = [ViewCandidates(i, ids, cnt, bits, shape, totals[i]) for i, ids, cnt, bits, shape in sparse]
+        res = reduce_query(StorePositions(store, cache_bytes=POSITIONS_CACHE_BYTES), text, cands, cfg,
+                           multi=multi, timings=timings)
+    return text, res, mem.peak
 
 
 def reduce_on_ray(store_url: str, texts: list[str], cands: dict, totals: dict, cfg, *, multi: bool = False,
                   timings: dict | None = None, max_in_flight: int | None = None, storage_options=None,
                   address: str | None = None, peak_rss: dict | None = None):
     """Yield (text, QueryResult) for each of ``texts`` as its reducer task finishes (``peak_rss``, when
-    given, collects each query's reducer worker peak RSS in bytes).
+    given, collects each query's reducer peak private RSS in bytes, qg_dist/dist/memory.py).
 
     ``cands``: ViewCandidates per (text, view index); ``totals``: ViewTotals per view index."""
     import ray

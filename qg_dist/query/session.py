@@ -123,23 +123,29 @@ class QuerySession:
         with contextlib.ExitStack() as stack:
             ex = []
 
-            def render(idx: list[int]) -> list[RenderedView]:
+            def render(idx: list[int], label_sets=None) -> list[RenderedView]:
+                """label_sets: label channels of the annotations segmenter carried by the same pass."""
                 if self.executor != "ray":
+                    feats = None if label_sets is None else self.segmenter.tile_features(label_sets)
                     return render_views(self.scene, self.cameras, idx, backend=self.cfg.render.backend,
-                                        progress=False, cache=self.tile_cache)
+                                        progress=False, cache=self.tile_cache, features=feats)
                 if not ex:
                     from qg_dist.dist.executor import RayExecutor
 
                     ex.append(stack.enter_context(RayExecutor(self.scene.url, address=self.address,
-                                                              backend=self.cfg.render.backend)))
-                return ex[0].render_views(self.cameras, idx)
+                                                              backend=self.cfg.render.backend,
+                                                              view_batch=self.view_batch)))
+                return ex[0].render_views(self.cameras, idx, label_sets=label_sets)
 
             yield render
         if ex:  # the actors are gone: keep what they reported (run.json)
             mib = 1 << 20
             self.ray_stats["actors"] = [
                 {"node": i["node"], "tiles": len(i["tiles"]), "loads": i["loads"], "renders": i["renders"],
-                 "peak_rss_mib": round(i["peak_rss_bytes"] / mib, 1)} for i in ex[0].final_info]
+                 "load_s": round(i["load_s"], 2), "render_s": round(i["render_s"], 2),
+                 "peak_private_mib": round(i["peak_private_bytes"] / mib, 1),  # what the budget bounds
+                 "peak_rss_mib": round(i["peak_rss_bytes"] / mib, 1)}  # + object-store pages it touched
+                for i in ex[0].final_info]
             self.ray_stats["actor_memory_declared_mib"] = round(ex[0].declared_memory / mib, 1)
 
     def view(self, index: int) -> RenderedView:
@@ -209,6 +215,9 @@ class QuerySession:
         keep = self.run_cache is None  # without a cache the previews need the renders in memory
         bar = tqdm(total=len(idx), initial=len(idx) - len(todo), desc="views", unit="view",
                    disable=not progress or not todo)
+        # a store's annotations ride along with the image render: one pass over the tiles per view batch
+        fuse = getattr(self.segmenter, "label_sets", None)
+        spec = fuse(texts) if fuse is not None else None
         with self._renderer(progress) as render:
             for s in range(0, len(todo), self.view_batch):
                 batch = todo[s:s + self.view_batch]
@@ -221,7 +230,10 @@ class QuerySession:
                         views[i] = v
                 if need:
                     t0 = time.perf_counter()
-                    for v in render(need):
+                    for v in render(need, spec):
+                        if v.feature is not None:
+                            self.segmenter.accept(v.name, v.feature, v.alpha, spec)
+                            v.feature = v.alpha = None
                         views[v.index] = v
                         if self.run_cache is not None:
                             self.run_cache.put_view(v)
@@ -269,7 +281,7 @@ class QuerySession:
             yield from reduce_on_ray(self.scene.url, texts, cands, self._totals, self.cfg.query, multi=multi,
                                      timings=timings, address=self.address, peak_rss=rss)
             if rss:
-                self.ray_stats["reducer_peak_rss_mib"] = round(max(rss.values()) / (1 << 20), 1)
+                self.ray_stats["reducer_peak_private_mib"] = round(max(rss.values()) / (1 << 20), 1)
                 self.ray_stats["reducer_memory_declared_mib"] = round(REDUCER_MEMORY / (1 << 20), 1)
             return
         idx = self.view_indices()

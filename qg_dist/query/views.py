@@ -17,6 +17,8 @@ class RenderedView:
     rgb: np.ndarray  # [H, W, 3] float32
     max_id: np.ndarray  # [H, W] int64 (input vertex order, -1 none)
     max_weight: np.ndarray  # [H, W] float32
+    feature: np.ndarray | None = None  # [H, W, S] label channels carried by the render pass (then dropped)
+    alpha: np.ndarray | None = None  # [H, W] with feature
 
     @property
     def name(self) -> str:
@@ -48,9 +50,10 @@ def query_view_indices(n_cameras: int, *, holdout_every: int = 8, limit: int = 0
 
 
 def render_views(scene, cams: list[Camera], indices: list[int], *, backend: str = "cpu",
-                 progress: bool = True, cache=None) -> list[RenderedView]:
+                 progress: bool = True, cache=None, features=None) -> list[RenderedView]:
     """Render the query views of a GaussianScene, or of a TileStore through sort-last tile rendering
-    (``cache``: a qg_dist.tiles.cache.TileCache shared with later label renders; ids = input vertex ids)."""
+    (``cache``: a qg_dist.tiles.cache.TileCache shared with later label renders; ids = input vertex ids;
+    ``features(tile) -> [rows, S]``: channels blended in the same pass, kept as view.feature / view.alpha)."""
     from qg_dist.render.api import render
     from qg_dist.store.reader import TileStore
 
@@ -60,8 +63,10 @@ def render_views(scene, cams: list[Camera], indices: list[int], *, backend: str 
             from qg_dist.render.types import RenderResult
             from qg_dist.tiles.tile_render import render_store
 
-            r = RenderResult.from_partial(render_store(scene, cams[i], backend=backend, cache=cache))
+            r = RenderResult.from_partial(render_store(scene, cams[i], backend=backend, cache=cache,
+                                                       features=features))
         else:
             r = render(scene, cams[i], backend=backend)
-        out.append(RenderedView(i, cams[i], r.rgb, r.max_id, r.max_weight))
+        feat = r.feature if features is not None else None
+        out.append(RenderedView(i, cams[i], r.rgb, r.max_id, r.max_weight, feat, r.alpha if feat is not None else None))
     return out

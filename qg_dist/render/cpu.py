@@ -470,9 +470,13 @@ _BATCH = 128  # records copied to a local buffer at a time (independent loads ov
 
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
 def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nch,
-           out_color, out_T, out_depth, out_mw, out_mi, out_feat, stats, pair_w):
-    """pair_w: [pairs] float64 zeros to receive each (tile, splat) pair's summed blend weight, or [0]."""
+           out_color, out_T, out_depth, out_mw, out_mi, out_feat, stats, pair_w, clipf, z64, geo, lo, hi):
+    """pair_w: [pairs] float64 zeros to receive each (tile, splat) pair's summed blend weight, or [0].
+    clipf: [m] uint8 per record row, or [0] for no clipping: a flagged splat contributes at pixel (i, j) only
+    where the point at its depth ``z64`` on the pixel's ray, z (geo[2] + i geo[0] + j geo[1]) + geo[3],
+    lies in [lo, hi) (qg_dist/tiles/clip_raster.py)."""
     ntiles = tile_order.shape[0]
+    any_clip = clipf.shape[0] > 0
     want_w = pair_w.shape[0] > 0
     nf = feat.shape[1]
     npx = TILE * TILE
@@ -542,6 +546,9 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                     offy = by - gy0 + 0.5 - np.float64(buf[b, _VO])
                     kq = -2.0 * pmin * (1.0 + 1e-5) + 1e-5
                     dsc0 = cb * cb - ca * cc
+                    kk = tile_list[g]
+                    clipped = any_clip and clipf[kk] != 0
+                    zc = z64[kk] if clipped else 0.0
                     wsum = 0.0
                     for ly in range(ly0, ly1 + 1):
                         dy = ly + offy
@@ -568,6 +575,16 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                             power = -0.5 * ca * dx * dx + hyy - hxy * dx
                             if power > 0.0 or power < pmin:
                                 continue
+                            if clipped:
+                                gi = np.float64(bx + lx)
+                                gj = np.float64(by + ly)
+                                inside = True
+                                for c3 in range(3):
+                                    xc = zc * (geo[2, c3] + gi * geo[0, c3] + gj * geo[1, c3]) + geo[3, c3]
+                                    if not (xc >= lo[c3] and xc < hi[c3]):
+                                        inside = False
+                                if not inside:
+                                    continue
                             alpha = min(ALPHA_MAX, op * _exp_neg(power))
                             if alpha < ALPHA_MIN:
                                 continue
@@ -633,8 +650,11 @@ def render_partial_cpu(
     features: np.ndarray | None = None,  # [N, F]
     ids: np.ndarray | None = None,  # [N] int64
     timings: dict | None = None,  # filled with seconds per stage (and counts) when given
+    clip: np.ndarray | None = None,  # [N] bool: these contribute only inside [box_lo, box_hi) (sort-last cells)
+    box_lo: np.ndarray | None = None,  # [3] world, -inf allowed
+    box_hi: np.ndarray | None = None,  # [3] world, +inf allowed
 ) -> RenderPartial:
-    return _render(scene, cam, features, ids, timings, False)[0]
+    return _render(scene, cam, features, ids, timings, False, clip, box_lo, box_hi)[0]
 
 
 def gaussian_weight_sums_cpu(scene: GaussianScene | PreparedScene, cam: Camera) -> np.ndarray:
@@ -642,7 +662,17 @@ def gaussian_weight_sums_cpu(scene: GaussianScene | PreparedScene, cam: Camera) 
     return _render(scene, cam, None, None, None, True)[1]
 
 
-def _render(scene, cam, features, ids, timings, want_weights):
+def pixel_ray_geometry(cam: Camera) -> np.ndarray:
+    """[4, 3] (A, B, C0, D): the world point at view depth z on pixel (i, j)'s ray (through the pixel centre
+    i + 0.5, j + 0.5) is z (C0 + i A + j B) + D, with D = -R^T t the camera centre."""
+    Rt = np.asarray(cam.R, np.float64).T
+    a = Rt[:, 0] / cam.fx
+    b = Rt[:, 1] / cam.fy
+    c0 = Rt @ np.array([(0.5 - cam.ppx) / cam.fx, (0.5 - cam.ppy) / cam.fy, 1.0])
+    return np.stack([a, b, c0, -Rt @ np.asarray(cam.t, np.float64)])
+
+
+def _render(scene, cam, features, ids, timings, want_weights, clip=None, box_lo=None, box_hi=None):
     clock = time.perf_counter
     t_start = clock()
     ps = prepare(scene)
@@ -700,8 +730,16 @@ def _render(scene, cam, features, ids, timings, want_weights):
     out_feat = np.empty((H, W, nf), np.float32)
     stats = np.zeros((ntx * nty, 2), np.int64)
     pair_w = np.zeros(len(tile_list) if want_weights else 0, np.float64)
+    if clip is not None and m and np.any(clip):
+        clipf = np.ascontiguousarray(np.asarray(clip, np.uint8)[vis])
+        z64 = np.ascontiguousarray(zbuf[vis])
+        geo = pixel_ray_geometry(cam)
+        lo, hi = np.asarray(box_lo, np.float64).reshape(3), np.asarray(box_hi, np.float64).reshape(3)
+    else:
+        clipf, z64 = np.zeros(0, np.uint8), np.zeros(0, np.float64)
+        geo, lo, hi = np.zeros((4, 3)), np.zeros(3), np.zeros(3)
     _blend(rec, feat_sorted, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, _BLEND_CHUNKS,
-           out_color, out_T, out_depth, out_mw, out_mi, out_feat, stats, pair_w)
+           out_color, out_T, out_depth, out_mw, out_mi, out_feat, stats, pair_w, clipf, z64, geo, lo, hi)
     t_blend = clock()
     if timings is not None:
         timings.update(

@@ -9,6 +9,7 @@ after, seeded.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -97,10 +98,45 @@ class AnnotationSegmenter:
         return out
 
 
+MAX_FUSED_SETS = 16  # label channels carried by the render pass itself (more: separate label renders)
+
+
+def tile_draw_labels(store, tile, memo: dict | None = None) -> np.ndarray:
+    """int32 [n_own + n_ghosts]: labels of the rows a tile draws (own, then ghosts); the ghosts' labels are
+    looked up from their owners once per tile id in ``memo`` (4 bytes per ghost; kept across reloads)."""
+    if tile.ghost_index is None or len(tile.ghost_index) == 0:
+        return tile.labels
+    memo = {} if memo is None else memo
+    g = memo.get(tile.id)
+    if g is None:
+        from qg_dist.store.gather import gather_labels
+
+        g = memo[tile.id] = gather_labels(store, tile.ghost_index)
+    return np.concatenate([tile.labels, g])
+
+
+@dataclass(frozen=True)
+class LabelSets:
+    """One 0/1 feature channel per instance set, blended by a render like colour: the label render of the
+    annotations segmenter. Picklable, so tile actors compute a tile's channels from the labels it holds
+    and the label render rides along with the image render (one pass over the tiles, not two)."""
+
+    sets: tuple[tuple[int, ...], ...]
+
+    def rows(self, labels: np.ndarray) -> np.ndarray:
+        return AnnotationSegmenter._set_features(labels, self.sets)
+
+    def of_tile(self, store, tile, memo: dict | None = None) -> np.ndarray:
+        return self.rows(tile_draw_labels(store, tile, memo))
+
+
 class StoreAnnotationSegmenter(AnnotationSegmenter):
     """``annotations`` on a tile store imported with labels: the label render goes through the tiles
     (qg_dist.tiles.render_store with features), each tile's own labels plus its ghosts' labels (looked up
-    once per tile from their owners), so the driver never holds all N labels or Gaussians."""
+    once per tile from their owners), so the driver never holds all N labels or Gaussians.
+
+    A batch can hand its label sets to the image render (``label_sets`` / ``accept``): the masks then come
+    from the same pass over the tiles as the images; ``prepare`` renders only what is still missing."""
 
     def __init__(self, store, instances: Sequence[Instance], *, degradation: Degradation = Degradation(),
                  backend: str = "cpu", cache=None):
@@ -114,26 +150,32 @@ class StoreAnnotationSegmenter(AnnotationSegmenter):
         self._cache = {}
         self._ghost_labels: dict[int, np.ndarray] = {}
 
-    def _tile_labels(self, tile) -> np.ndarray:
-        """int32 [n_own + n_ghosts]: labels of the rows the tile draws (own, then ghosts)."""
-        if tile.ghost_index is None or len(tile.ghost_index) == 0:
-            return tile.labels
-        g = self._ghost_labels.get(tile.id)
-        if g is None:
-            from qg_dist.store.gather import gather_labels
+    def _sets(self, texts: Sequence[str]) -> list[tuple[int, ...]]:
+        return sorted({ids for t in texts if (ids := tuple(sorted(match_instances(self.instances, t))))})
 
-            g = self._ghost_labels[tile.id] = gather_labels(self.scene, tile.ghost_index)
-        return np.concatenate([tile.labels, g])
+    def label_sets(self, texts: Sequence[str]) -> LabelSets | None:
+        """The channels a render pass should carry for ``texts`` (None: none, or too many to fuse)."""
+        sets = self._sets(texts)
+        return LabelSets(tuple(sets)) if 0 < len(sets) <= MAX_FUSED_SETS else None
+
+    def tile_features(self, spec: LabelSets):
+        """``features(tile)`` for a local render pass carrying ``spec`` (ghost labels memoised here)."""
+        return lambda tile: spec.of_tile(self.scene, tile, self._ghost_labels)
+
+    def accept(self, view_name: str, feature: np.ndarray, alpha: np.ndarray, spec: LabelSets) -> None:
+        """Masks from a render pass that carried ``spec``'s channels (feature [H, W, S], alpha [H, W])."""
+        for c, ids in enumerate(spec.sets):
+            m = coverage_mask(feature[..., c], alpha)
+            self._cache[(view_name, ids)] = (np.packbits(m), m.shape)
 
     def prepare(self, views: Sequence[SegView], texts: Sequence[str], *, channels_per_pass: int = 32) -> None:
-        sets = sorted({ids for t in texts if (ids := tuple(sorted(match_instances(self.instances, t))))})
-        for start in range(0, len(sets), channels_per_pass):
-            chunk = sets[start:start + channels_per_pass]
-            for v in views:
+        sets = self._sets(texts)
+        for v in views:
+            todo = [ids for ids in sets if (v.name, ids) not in self._cache]
+            for start in range(0, len(todo), channels_per_pass):
+                chunk = todo[start:start + channels_per_pass]
                 feature, alpha = self._render_features(v.camera, None, chunk)
-                for c, ids in enumerate(chunk):
-                    m = coverage_mask(feature[..., c], alpha)
-                    self._cache[(v.name, ids)] = (np.packbits(m), m.shape)
+                self.accept(v.name, feature, alpha, LabelSets(tuple(chunk)))
 
     def clean_mask(self, view: SegView, ids: tuple[int, ...]) -> np.ndarray:
         key = (view.name, ids)
@@ -147,8 +189,9 @@ class StoreAnnotationSegmenter(AnnotationSegmenter):
     def _render_features(self, cam, feats, sets) -> tuple[np.ndarray, np.ndarray]:
         from qg_dist.tiles.tile_render import render_store
 
+        spec = LabelSets(tuple(sets))
         part = render_store(self.scene, cam, backend=self.backend, cache=self.tile_cache,
-                            features=lambda tile: self._set_features(self._tile_labels(tile), sets))
+                            features=lambda tile: spec.of_tile(self.scene, tile, self._ghost_labels))
         feature = part.feature
         if feature is None:  # no tile reached the image
             feature = np.zeros(part.transmittance.shape + (len(sets),), np.float32)

@@ -37,10 +37,30 @@ def gather_scene(store, ids: np.ndarray, *, load=None) -> GaussianScene:
     return sub.subset(back)
 
 
-def gather_labels(store, ids: np.ndarray) -> np.ndarray:
-    """int32 [n] labels of the Gaussians ``ids`` (QGInputError when the store has none)."""
+LABEL_CACHE_BYTES = 64 << 20  # whole per-tile label arrays kept per store (4 bytes per Gaussian)
+
+
+def _tile_labels(store, t: int) -> np.ndarray:
+    """The whole int32 label array of tile t, through a bounded LRU on the store: ghost lookups of
+    neighbouring tiles hit the same few owners again and again."""
+    from collections import OrderedDict
+
     from qg_dist.store import schema
 
+    lru = store.__dict__.setdefault("_label_lru", OrderedDict())
+    hit = lru.get(t)
+    if hit is not None:
+        lru.move_to_end(t)
+        return hit
+    arr = np.asarray(store._root[f"{schema.tile_group(int(t))}/labels"][...], np.int32)
+    lru[t] = arr
+    while sum(a.nbytes for a in lru.values()) > LABEL_CACHE_BYTES and len(lru) > 1:
+        lru.popitem(last=False)
+    return arr
+
+
+def gather_labels(store, ids: np.ndarray) -> np.ndarray:
+    """int32 [n] labels of the Gaussians ``ids`` (QGInputError when the store has none)."""
     if not store.has_labels:
         raise QGInputError(store.url, "the store has no labels (import it with qg tile --labels L.npy)")
     ids = np.asarray(ids, np.int64).reshape(-1)
@@ -48,6 +68,5 @@ def gather_labels(store, ids: np.ndarray) -> np.ndarray:
     out = np.empty(len(ids), np.int32)
     for t in np.unique(tiles):
         sel = tiles == t
-        arr = store._root[f"{schema.tile_group(int(t))}/labels"]
-        out[sel] = np.asarray(arr.get_orthogonal_selection((rows[sel],)), np.int32)
+        out[sel] = _tile_labels(store, int(t))[rows[sel]]
     return out

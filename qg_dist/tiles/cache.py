@@ -3,7 +3,8 @@
     cache = TileCache(store, budget_bytes=512 << 20)
     render_store(store, cam, cache=cache)      # loads through the cache
 
-The budget counts the arrays of each cached tile (own Gaussians, ghosts, labels); a tile larger than the
+The budget counts the arrays of each cached tile (own Gaussians, ghosts, labels, and what its first render
+memoises on it); a tile larger than the
 whole budget is loaded and not kept. Memory of a render through the cache: the budget + one tile + one
 frame, whatever the scene's size. ``budget_bytes=0`` disables caching (each load reads the store).
 """
@@ -25,7 +26,9 @@ def tile_nbytes(tile: Tile) -> int:
         n += sum(a.nbytes for a in sc.extra.values())
     for a in (tile.source_index, tile.labels, tile.ghost_index, tile.shared):
         n += 0 if a is None else a.nbytes
-    return n
+    from qg_dist.tiles.drawn import memo_nbytes
+
+    return n + memo_nbytes(tile)  # what rendering adds to a cached tile (qg_dist.tiles.drawn)
 
 
 class TileCache:

@@ -200,13 +200,10 @@ def _render_partial(scene, cam: Camera, *, backend: str, features, ids, device: 
 
 def drawn_set(tile: Tile) -> tuple[GaussianScene, np.ndarray, np.ndarray]:
     """(scene, ids, clip flags) the tile draws: its own Gaussians and its ghosts, by source index."""
-    if not tile.has_ghost_info or (len(tile.ghosts) == 0 and not tile.shared.any()):
-        return tile.scene, tile.source_index, np.zeros(len(tile), bool)
-    both = GaussianScene.concatenate([tile.scene, tile.ghosts]) if len(tile.ghosts) else tile.scene
-    ids = np.concatenate([tile.source_index, tile.ghost_index])
-    clip = np.concatenate([tile.shared, np.ones(len(tile.ghosts), bool)])
-    order = np.argsort(ids, kind="stable")  # the single pass breaks depth ties by input index
-    return both.subset(order), ids[order], clip[order]
+    from qg_dist.tiles.drawn import drawn_tile
+
+    d = drawn_tile(tile)
+    return d.scene, d.ids, d.clip
 
 
 def render_tile(tile: Tile, cam: Camera, *, backend: str = "cpu", features: np.ndarray | None = None,
@@ -217,20 +214,18 @@ def render_tile(tile: Tile, cam: Camera, *, backend: str = "cpu", features: np.n
     A tile with ghost information (``Tile.has_ghost_info``) is drawn exactly (qg_dist.tiles.clip_raster:
     own Gaussians and ghosts, shared ones clipped to the cell; CPU, whatever ``backend``) unless it has
     neither ghosts nor shared Gaussians; otherwise with ``render_partial``. ``features`` [n, F] per own row
-    (ghost rows get zeros), or [n + g, F]: own rows then ghost rows (``tile.ghost_index`` order)."""
-    scene, ids, clip = drawn_set(tile)
-    if clip.any():
-        fp = union_rect_opt(splat_footprint(scene.positions[~clip], scene.scales[~clip], cam),
-                            clipped_footprint(scene.positions[clip], scene.scales[clip], tile.clip_lo,
-                                              tile.clip_hi, cam))
-    else:
-        fp = splat_footprint(scene.positions, scene.scales, cam)
+    (ghost rows get zeros), or [n + g, F]: own rows then ghost rows (``tile.ghost_index`` order).
+    What the tile draws is prepared once per loaded tile (qg_dist.tiles.drawn) and reused by every view."""
+    from qg_dist.tiles.drawn import drawn_tile
+
+    d = drawn_tile(tile)
+    fp = d.footprint(cam)
     if rect is not None:
         fp = intersect_rect(fp, rect)
     if fp is None:
         return None
     sub = crop_camera(cam, fp)
-    if clip.any():
+    if d.clip.any():
         from qg_dist.tiles.clip_raster import render_partial_clipped
 
         feats = None
@@ -242,12 +237,12 @@ def render_tile(tile: Tile, cam: Camera, *, backend: str = "cpu", features: np.n
             else:
                 f = f.reshape(len(tile), -1)
                 g = np.zeros((len(tile.ghosts), f.shape[1]), np.float32)
-            feats = np.concatenate([f, g])[np.argsort(np.concatenate([tile.source_index, tile.ghost_index]),
-                                                      kind="stable")]
-        p = render_partial_clipped(scene, sub, clip=clip, box_lo=tile.clip_lo, box_hi=tile.clip_hi,
-                                   features=feats, ids=ids)
+            feats = np.concatenate([f, g]) if d.order is None else np.concatenate([f, g])[d.order]
+        p = render_partial_clipped(d.prepared, sub, clip=d.clip, box_lo=tile.clip_lo, box_hi=tile.clip_hi,
+                                   features=feats, ids=d.ids)
     else:
-        p = _render_partial(scene, sub, backend=backend, features=features, ids=ids, device=device)
+        scene = d.prepared if backend == "cpu" else d.scene
+        p = _render_partial(scene, sub, backend=backend, features=features, ids=d.ids, device=device)
     return TilePartial(tile.id, fp, p)
 
 
