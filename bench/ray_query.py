@@ -114,7 +114,8 @@ def actor_line(info: dict) -> str:
 
 def common_args(d: Path, args) -> list[str]:
     return ["--cameras", str(d / "cameras.json"), "--instances", str(d / "instances.json"),
-            "--views", str(args.views), "--image-scale", str(args.image_scale), "--executor", "ray"]
+            "--views", str(args.views), "--image-scale", str(args.image_scale), "--executor", "ray",
+            "--view-batch", str(args.view_batch)]
 
 
 def batch(args) -> list[str]:
@@ -148,7 +149,8 @@ def batch(args) -> list[str]:
     return [
         f"## Batch of {len(queries)} queries through Ray: city of {n:,} Gaussians\n",
         f"Machine: {machine()}; {datetime.date.today()}. Command: `python bench/ray_query.py batch --gaussians "
-        f"{args.gaussians:g} --queries {args.queries} --views {args.views} --image-scale {args.image_scale}`. "
+        f"{args.gaussians:g} --queries {args.queries} --views {args.views} --image-scale {args.image_scale} "
+        f"--view-batch {args.view_batch}`. "
         f"A Ray head (2 CPUs) on this machine; {args.views} query views at {args.image_scale}x the cameras' "
         f"resolution; queries: {len(queries) - n_absent} instance texts and categories, {n_absent} texts that "
         "match nothing; annotations segmenter.\n",
@@ -181,6 +183,29 @@ def write_masks(store_path: Path, d: Path, text: str, cams_scaled: list, out: Pa
         save_png(out / f"{cam.name}.png", (r.mask * 255).astype(np.uint8))
 
 
+def visible_texts(d: Path, inst: list[dict], cams: list, k: int) -> list[str | None]:
+    """``k`` instance texts (buses, fountains, statues, kiosks) whose centroid projects into >= 4 of the
+    query views (in front of the camera, inside the image; occlusion ignored), most-seen first."""
+    from qg_dist.scene.io import load_scene
+
+    labels = np.load(d / "labels.npy")
+    pos = load_scene(d / "scene.ply").positions
+    cand = [i for i in inst if i["category"] in ("bus", "fountain", "statue", "kiosk")]
+    seen = []
+    for i in cand:
+        c = pos[labels == i["id"]].mean(axis=0)
+        n = 0
+        for cam in cams:
+            x = np.asarray(cam.R) @ c + np.asarray(cam.t)
+            if x[2] > 0.2:
+                u, v = cam.fx * x[0] / x[2] + cam.ppx, cam.fy * x[1] / x[2] + cam.ppy
+                n += 0 <= u < cam.width and 0 <= v < cam.height
+        seen.append((n, i["text"]))
+    seen.sort(key=lambda t: -t[0])
+    out = [t for n, t in seen if n >= 4][:k]
+    return out + [None] * (k - len(out))
+
+
 def city(args) -> list[str]:
     from qg_dist.cameras.inria_json import read_cameras_json
     from qg_dist.query.views import query_view_indices
@@ -197,7 +222,7 @@ def city(args) -> list[str]:
     scaled = [(i, cams[i].scaled(args.image_scale)) for i in idx]
     # queries whose object the query views see: the category with the most instances, then two instance
     # texts found in the views by a perfect segmenter (so warm queries ask for something that is there)
-    first, second, third = args.text or "building", None, None
+    first = args.text or "building"
     cache = work / "cache"
     rows = []
     with RayHead(work) as head:
@@ -210,20 +235,7 @@ def city(args) -> list[str]:
         wall, rss = run_child(QG + ["query", str(store), first, *com, "--out", str(work / "warm_same")],
                               work / "warm_same.log")
         rows.append(("warm: same query (candidates cached)", first, wall, rss, run_info(work / "warm_same")))
-        texts = [i["text"] for i in inst if i["category"] in ("bus", "fountain", "statue", "kiosk")]
-        from qg_dist.segment.annotations import StoreAnnotationSegmenter  # noqa: F401 (import cost outside)
-
-        for t in texts:
-            m = work / "masks_probe"
-            write_masks(store, d, t, scaled, m)
-            from PIL import Image
-
-            if sum(np.asarray(Image.open(p)).any() for p in m.glob("*.png")) >= 2:
-                second = second or t
-                if t != second:
-                    third = t
-                    break
-            subprocess.run(["rm", "-rf", str(m)], check=True)
+        second, third = visible_texts(d, inst, [c for _, c in scaled], 2)
         if second:
             masks = work / "masks"
             write_masks(store, d, second, scaled, masks)
@@ -240,7 +252,8 @@ def city(args) -> list[str]:
     out = [
         f"## One query through Ray on a {n:,}-Gaussian city store\n",
         f"Machine: {machine()}; {datetime.date.today()}. Command: `python bench/ray_query.py city --gaussians "
-        f"{args.gaussians:g} --views {args.views} --image-scale {args.image_scale}`. A Ray head (2 CPUs) on "
+        f"{args.gaussians:g} --views {args.views} --image-scale {args.image_scale} --view-batch {args.view_batch}`. "
+        f"A Ray head (2 CPUs) on "
         f"this machine; store of {json.loads((store / 'zarr.json').read_text())['attributes']['qg_tile_store']['n_tiles']} "
         f"tiles (K = 250,000); {len(idx)} query views at {w}x{h}.\n",
         "| run | query | seconds | driver peak RSS MiB | render s | views rendered / loaded | candidates computed / loaded |",
@@ -263,6 +276,7 @@ def main() -> None:
         a.add_argument("--gaussians", type=float, default=n)
         a.add_argument("--views", type=int, default=16)
         a.add_argument("--image-scale", type=float, default=0.5)
+        a.add_argument("--view-batch", type=int, default=16, help="views per tile load (qg --view-batch)")
         a.add_argument("--data", default="/tmp/qb")
         a.add_argument("--no-write", action="store_true")
         if name == "batch":

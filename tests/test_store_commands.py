@@ -133,3 +133,28 @@ def test_store_that_is_not_a_store_is_one_line_exit_2(city_small, city_store, tm
     err = capsys.readouterr().err
     assert rc == 2 and expect in err and "Traceback" not in err, err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_eval_on_a_store_matches_eval_on_the_scene(indoor_small, tmp_path, capsys):
+    """qg eval STORE: 2D IoU through the tiles, ground truth from the store's labels; same figures as on
+    the scene (plain 3D IoU exactly; 2D IoU to the odd threshold pixel)."""
+    import pyarrow.parquet as pq
+
+    from qg_dist.cli.main import main
+    from qg_dist.store.writer import import_scene
+
+    store = tmp_path / "s.zarr"
+    import_scene(str(indoor_small / "scene.ply"), str(store), max_per_tile=4000, labels=str(indoor_small / "labels.npy"))
+    res = tmp_path / "res"
+    assert main(["query", str(indoor_small / "scene.ply"), "navy vase", "--out", str(res), "--views", "8"]) == 0
+    common = ["--cameras", str(indoor_small / "cameras.json"), "--instances", str(indoor_small / "instances.json"),
+              "--results", str(res)]
+    assert main(["eval", str(indoor_small / "scene.ply"), *common]) == 0
+    on_scene = pq.read_table(res / "eval.parquet").to_pylist()[0]
+    assert main(["eval", str(store), *common]) == 0
+    on_store = pq.read_table(res / "eval.parquet").to_pylist()[0]
+    assert "visibility-weighted" in capsys.readouterr().out
+    assert on_store["gt_gaussians"] == on_scene["gt_gaussians"] > 0
+    assert on_store["iou_3d"] == on_scene["iou_3d"]
+    assert abs(on_store["iou_2d"] - on_scene["iou_2d"]) < 0.01 and on_scene["iou_2d"] > 0.8
+    assert main(["eval", str(store), *common, "--labels", str(indoor_small / "labels.npy")]) == 2

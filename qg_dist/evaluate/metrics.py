@@ -31,18 +31,29 @@ def iou_2d(scene, cams, pairs: list[tuple[np.ndarray, np.ndarray]], *, backend: 
            channels_per_pass: int = 16, progress: bool = False) -> list[PixelCounts]:
     """Occlusion-aware 2D IoU of (ground truth ids, predicted ids) pairs over the cameras ``cams``.
 
-    Sets are rendered as blended 0/1 features, ``channels_per_pass`` at a time (memory [N, channels])."""
+    Sets are rendered as blended 0/1 features, ``channels_per_pass`` at a time (memory [N, channels]); on a
+    TileStore through its tiles (sort-last, each tile's channels from its rows' source ids)."""
     from qg_dist.render.api import render_partial
+    from qg_dist.store.reader import TileStore
 
     out = [PixelCounts() for _ in pairs]
-    sets = [s for pair in pairs for s in pair]
+    sets = [np.asarray(s, np.int64) for pair in pairs for s in pair]
+    store = isinstance(scene, TileStore)
     for start in range(0, len(sets), channels_per_pass):
         chunk = sets[start:start + channels_per_pass]
-        feats = np.zeros((len(scene), len(chunk)), np.float32)
-        for c, ids in enumerate(chunk):
-            feats[np.asarray(ids, np.int64), c] = 1.0
+        if not store:
+            feats = np.zeros((len(scene), len(chunk)), np.float32)
+            for c, ids in enumerate(chunk):
+                feats[ids, c] = 1.0
         for cam in tqdm(cams, desc="eval views", unit="view", disable=not progress):
-            part = render_partial(scene, cam, backend=backend, features=feats)
+            if store:
+                from qg_dist.tiles.tile_render import render_store
+
+                part = render_store(scene, cam, backend=backend, features=lambda tile: tile_set_features(tile, chunk))
+                if part.feature is None:
+                    part.feature = np.zeros(part.transmittance.shape + (len(chunk),), np.float32)
+            else:
+                part = render_partial(scene, cam, backend=backend, features=feats)
             alpha = 1.0 - part.transmittance
             masks = [coverage_mask(part.feature[..., c], alpha) for c in range(len(chunk))]
             for c in range(0, len(chunk), 2):
@@ -51,6 +62,12 @@ def iou_2d(scene, cams, pairs: list[tuple[np.ndarray, np.ndarray]], *, backend: 
                 out[k].intersection += int((gt & pr).sum())
                 out[k].union += int((gt | pr).sum())
     return out
+
+
+def tile_set_features(tile, sets: list[np.ndarray]) -> np.ndarray:
+    """[n_own + n_ghosts, len(sets)] float32: 1 where the tile's row (own, then ghosts) is in the set."""
+    src = tile.source_index if tile.ghost_index is None else np.concatenate([tile.source_index, tile.ghost_index])
+    return np.stack([np.isin(src, s) for s in sets], axis=1).astype(np.float32)
 
 
 def iou_3d(gt: np.ndarray, pred: np.ndarray, weights: np.ndarray | None = None) -> float:

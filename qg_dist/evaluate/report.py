@@ -38,12 +38,21 @@ def predictions_by_query(results_path: str | os.PathLike) -> dict[str, np.ndarra
 def evaluate(scene, labels, instances, cams, preds: dict[str, np.ndarray], *, queries: list[str] | None = None,
              holdout_every: int = 8, backend: str = "cpu", weighted: bool = True,
              progress: bool = True) -> list[dict]:
+    """Metric rows per query. ``scene``: a GaussianScene with ``labels`` [N], or a TileStore imported with
+    labels (``labels`` None: read from its tiles); on a store the visibility-weighted 3D IoU is NaN (it needs
+    per-Gaussian weight sums, which the sort-last path does not produce)."""
+    from qg_dist.store.reader import TileStore
+
     queries = list(preds) if queries is None else queries
     held = [c for i, c in enumerate(cams) if is_held_out(i, holdout_every)] or list(cams)
-    gts = []
-    for q in queries:
-        ids = match_instances(instances, q)
-        gts.append(np.flatnonzero(np.isin(labels, np.asarray(ids, np.int32))))
+    sets = [match_instances(instances, q) for q in queries]
+    if isinstance(scene, TileStore):
+        from qg_dist.store.gather import ids_with_labels
+
+        gts = ids_with_labels(scene, sets)
+        weighted = False
+    else:
+        gts = [np.flatnonzero(np.isin(labels, np.asarray(ids, np.int32))) for ids in sets]
     pairs = [(g, preds.get(q, np.empty(0, np.int64))) for q, g in zip(queries, gts)]
     px = iou_2d(scene, held, pairs, backend=backend, progress=progress)
     vis = visibility_weights(scene, cams, backend=backend, progress=progress) if weighted else None

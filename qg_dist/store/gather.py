@@ -70,3 +70,24 @@ def gather_labels(store, ids: np.ndarray) -> np.ndarray:
         sel = tiles == t
         out[sel] = _tile_labels(store, int(t))[rows[sel]]
     return out
+
+
+def ids_with_labels(store, label_sets: list) -> list[np.ndarray]:
+    """Per set of instance labels, the sorted source ids of the Gaussians carrying one of them: one pass
+    over the tiles' label and source-index arrays (never the Gaussians themselves)."""
+    from qg_dist.store import schema
+
+    if not store.has_labels:
+        raise QGInputError(store.url, "the store has no labels (import it with qg tile --labels L.npy)")
+    found: list[list[np.ndarray]] = [[] for _ in label_sets]
+    wanted = [np.asarray(list(s), np.int32) for s in label_sets]
+    for t in range(store.n_tiles):
+        lab = _tile_labels(store, t)
+        src = None
+        for k, w in enumerate(wanted):
+            hit = np.isin(lab, w)
+            if hit.any():
+                if src is None:
+                    src = np.asarray(store._root[f"{schema.tile_group(t)}/source_index"][...], np.int64)
+                found[k].append(src[hit])
+    return [np.sort(np.concatenate(f)) if f else np.empty(0, np.int64) for f in found]
