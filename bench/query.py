@@ -152,6 +152,10 @@ def quality(args) -> None:
 
 
 def _timed(cmd: list[str]) -> float:
+    """Wall seconds of ``cmd``; its --out folder is removed first, so no run cache makes it warm."""
+    import shutil
+
+    shutil.rmtree(cmd[cmd.index("--out") + 1], ignore_errors=True)
     t = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return time.perf_counter() - t

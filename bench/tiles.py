@@ -230,8 +230,8 @@ def write_md(s: dict, args, argv) -> None:
         "culled from the index (own centre box + largest scale; the rays through the cell for what it draws",
         "clipped), each tile rendered over its splat",
         "footprint with a cropped camera and folded into one frame; its time includes reading and decoding",
-        "the tiles from the store for every view. The exact path uses this package's own numba rasterizer",
-        "(projection in numpy float64), slower than the tuned CPU backend that draws the monolithic image.",
+        "the tiles from the store for every view and preparing them (no tile cache), which dominates: the",
+        "exact path is the monolithic CPU rasterizer with a per-pixel clip test (qg_dist/render/cpu.py).",
         "",
     ]
     path = ROOT / "bench" / "results" / "tiles.md"

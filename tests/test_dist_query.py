@@ -22,15 +22,22 @@ def test_local_and_ray_executors_agree(ray_local, indoor_small, tmp_path):
 
     store = tmp_path / "indoor.zarr"
     import_scene(str(indoor_small / "scene.ply"), str(store), max_per_tile=4000, labels=str(indoor_small / "labels.npy"))
+    import json
+
+    from qg_dist.query.session import RAY_REDUCE_MIN_QUERIES
+
+    texts = [i["text"] for i in json.loads((indoor_small / "instances.json").read_text())["instances"]]
+    texts = list(dict.fromkeys(["navy vase", "silver bowl"] + texts))[:RAY_REDUCE_MIN_QUERIES]  # reducers on Ray
     q = tmp_path / "q.txt"
-    q.write_text("navy vase\nsilver bowl\n")
+    q.write_text("\n".join(texts) + "\n")
     common = ["batch", str(store), "--queries", str(q), "--cameras", str(indoor_small / "cameras.json"),
               "--instances", str(indoor_small / "instances.json"), "--views", "8"]
     assert main(common + ["--out", str(tmp_path / "local")]) == 0
     assert main(common + ["--out", str(tmp_path / "ray"), "--executor", "ray"]) == 0
     a = pq.read_table(tmp_path / "local" / "instances.parquet").to_pylist()
     b = pq.read_table(tmp_path / "ray" / "instances.parquet").to_pylist()
-    assert [r["query"] for r in a] == [r["query"] for r in b] and len(a) == 2
+    assert [r["query"] for r in a] == [r["query"] for r in b] and len(a) >= 2
+    assert "reducer_peak_private_mib" in json.loads((tmp_path / "ray" / "run.json").read_text())["ray"]
     for ra, rb in zip(a, b):
         np.testing.assert_array_equal(ra["gaussian_ids"], rb["gaussian_ids"])
 
@@ -62,7 +69,7 @@ def test_label_channels_in_the_render_pass_give_the_separate_label_render_masks(
     fused, plain = StoreAnnotationSegmenter(store, inst), StoreAnnotationSegmenter(store, inst)
     spec = fused.label_sets(texts)
     assert spec is not None and len(spec.sets) == 3
-    views = render_views(store, cams, [1, 2, 3], progress=False, features=fused.tile_features(spec))
+    views = render_views(store, cams, [1, 2, 3], progress=False, features=fused.render_features(spec))
     for v in views:
         assert v.feature.shape == (v.camera.height, v.camera.width, 3)
         fused.accept(v.name, v.feature, v.alpha, spec)

@@ -122,7 +122,10 @@ def scene_identity(path: str | os.PathLike, scene) -> str:
     if isinstance(scene, TileStore):
         idx = scene.index
         arrays = b"".join(np.ascontiguousarray(a).tobytes() for a in (idx.count, idx.ghost_count))
-        return _digest("store", scene.url, scene.attrs, arrays)
+        url = str(scene.url)
+        if "://" not in url:  # a local store is the same store whichever way its path is spelled
+            url = str(Path(url).resolve())
+        return _digest("store", url, scene.attrs, arrays)
     return _digest("file", file_identity(path), len(scene))
 
 

@@ -63,6 +63,9 @@ def make_segmenter(cfg: Config, scene, *, labels_path=None, instances_path=None,
     raise QGInputError(None, f"unknown segmenter {s.segmenter!r} (annotations, masks, grounded-sam)")
 
 
+RAY_REDUCE_MIN_QUERIES = 4
+
+
 @dataclass
 class QuerySession:
     """Render the query views once, segment and lift them for every query, then reduce query by query.
@@ -126,7 +129,7 @@ class QuerySession:
             def render(idx: list[int], label_sets=None) -> list[RenderedView]:
                 """label_sets: label channels of the annotations segmenter carried by the same pass."""
                 if self.executor != "ray":
-                    feats = None if label_sets is None else self.segmenter.tile_features(label_sets)
+                    feats = None if label_sets is None else self.segmenter.render_features(label_sets)
                     return render_views(self.scene, self.cameras, idx, backend=self.cfg.render.backend,
                                         progress=False, cache=self.tile_cache, features=feats)
                 if not ex:
@@ -215,7 +218,7 @@ class QuerySession:
         keep = self.run_cache is None  # without a cache the previews need the renders in memory
         bar = tqdm(total=len(idx), initial=len(idx) - len(todo), desc="views", unit="view",
                    disable=not progress or not todo)
-        # a store's annotations ride along with the image render: one pass over the tiles per view batch
+        # annotations label channels ride along with the image render: one pass per view batch, not two
         fuse = getattr(self.segmenter, "label_sets", None)
         spec = fuse(texts) if fuse is not None else None
         with self._renderer(progress) as render:
@@ -271,8 +274,10 @@ class QuerySession:
             secs["lift"] += time.perf_counter() - t1
 
     def _reduce(self, texts: list[str], cands: dict, timings: dict, multi: bool):
-        """(text, QueryResult) per query: reducer tasks on Ray for executor "ray", else one by one here."""
-        if self.executor == "ray":
+        """(text, QueryResult) per query: reducer tasks on Ray for executor "ray" and a batch of at least
+        ``RAY_REDUCE_MIN_QUERIES`` queries, else one by one here (a task of a new job waits for a Ray
+        worker to start and import the package, seconds a single warm query should not pay)."""
+        if self.executor == "ray" and len(texts) >= RAY_REDUCE_MIN_QUERIES:
             from qg_dist.dist.reducer import reduce_on_ray
 
             from qg_dist.dist.reducer import REDUCER_MEMORY

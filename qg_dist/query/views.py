@@ -53,7 +53,8 @@ def render_views(scene, cams: list[Camera], indices: list[int], *, backend: str 
                  progress: bool = True, cache=None, features=None) -> list[RenderedView]:
     """Render the query views of a GaussianScene, or of a TileStore through sort-last tile rendering
     (``cache``: a qg_dist.tiles.cache.TileCache shared with later label renders; ids = input vertex ids;
-    ``features(tile) -> [rows, S]``: channels blended in the same pass, kept as view.feature / view.alpha)."""
+    ``features``: channels blended in the same pass, kept as view.feature / view.alpha: [N, S] for a scene,
+    ``features(tile) -> [rows, S]`` for a store)."""
     from qg_dist.render.api import render
     from qg_dist.store.reader import TileStore
 
@@ -66,7 +67,7 @@ def render_views(scene, cams: list[Camera], indices: list[int], *, backend: str 
             r = RenderResult.from_partial(render_store(scene, cams[i], backend=backend, cache=cache,
                                                        features=features))
         else:
-            r = render(scene, cams[i], backend=backend)
+            r = render(scene, cams[i], backend=backend, features=features)
         feat = r.feature if features is not None else None
         out.append(RenderedView(i, cams[i], r.rgb, r.max_id, r.max_weight, feat, r.alpha if feat is not None else None))
     return out

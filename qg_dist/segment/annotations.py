@@ -50,18 +50,39 @@ class AnnotationSegmenter:
         self.degradation, self.backend = degradation, backend
         self._cache: dict[tuple[str, tuple[int, ...]], tuple[np.ndarray, tuple[int, int]]] = {}  # packed bits
 
+    def _sets(self, texts: Sequence[str]) -> list[tuple[int, ...]]:
+        return sorted({ids for t in texts if (ids := tuple(sorted(match_instances(self.instances, t))))})
+
+    def label_sets(self, texts: Sequence[str]) -> "LabelSets | None":
+        """The label channels an image render pass should carry for ``texts`` (None: none, or too many to
+        fuse): the masks then come from the same pass as the images (``render_features``, ``accept``)."""
+        sets = self._sets(texts)
+        return LabelSets(tuple(sets)) if 0 < len(sets) <= MAX_FUSED_SETS else None
+
+    def render_features(self, spec: "LabelSets"):
+        """What a render pass of this scene takes as ``features`` to carry ``spec``: [N, S] float32."""
+        return spec.rows(self.labels)
+
+    def accept(self, view_name: str, feature: np.ndarray, alpha: np.ndarray, spec: "LabelSets") -> None:
+        """Masks from a render pass that carried ``spec``'s channels (feature [H, W, S], alpha [H, W])."""
+        for c, ids in enumerate(spec.sets):
+            m = coverage_mask(feature[..., c], alpha)
+            self._cache[(view_name, ids)] = (np.packbits(m), m.shape)
+
+    def _chunk_features(self, chunk):
+        return self._set_features(self.labels, chunk)
+
     def prepare(self, views: Sequence[SegView], texts: Sequence[str], *, channels_per_pass: int = 32) -> None:
         """Label-render every view once for all the queries of a batch: one blended 0/1 feature channel per
-        distinct matched set, ``channels_per_pass`` channels per render. Masks are cached bit-packed."""
-        sets = sorted({ids for t in texts if (ids := tuple(sorted(match_instances(self.instances, t))))})
-        for start in range(0, len(sets), channels_per_pass):
-            chunk = sets[start:start + channels_per_pass]
-            feats = self._set_features(self.labels, chunk)
-            for v in views:
-                feature, alpha = self._render_features(v.camera, feats, chunk)
-                for c, ids in enumerate(chunk):
-                    m = coverage_mask(feature[..., c], alpha)
-                    self._cache[(v.name, ids)] = (np.packbits(m), m.shape)
+        distinct matched set, ``channels_per_pass`` channels per render, only for the (view, set) pairs no
+        render pass has delivered yet (``accept``). Masks are cached bit-packed."""
+        sets = self._sets(texts)
+        for v in views:
+            todo = [ids for ids in sets if (v.name, ids) not in self._cache]
+            for start in range(0, len(todo), channels_per_pass):
+                chunk = todo[start:start + channels_per_pass]
+                feature, alpha = self._render_features(v.camera, self._chunk_features(chunk), chunk)
+                self.accept(v.name, feature, alpha, LabelSets(tuple(chunk)))
 
     @staticmethod
     def _set_features(labels: np.ndarray, sets) -> np.ndarray:
@@ -98,7 +119,7 @@ class AnnotationSegmenter:
         return out
 
 
-MAX_FUSED_SETS = 16  # label channels carried by the render pass itself (more: separate label renders)
+MAX_FUSED_SETS = 32  # label channels carried by the render pass itself (more: separate label renders)
 
 
 def tile_draw_labels(store, tile, memo: dict | None = None) -> np.ndarray:
@@ -150,32 +171,12 @@ class StoreAnnotationSegmenter(AnnotationSegmenter):
         self._cache = {}
         self._ghost_labels: dict[int, np.ndarray] = {}
 
-    def _sets(self, texts: Sequence[str]) -> list[tuple[int, ...]]:
-        return sorted({ids for t in texts if (ids := tuple(sorted(match_instances(self.instances, t))))})
-
-    def label_sets(self, texts: Sequence[str]) -> LabelSets | None:
-        """The channels a render pass should carry for ``texts`` (None: none, or too many to fuse)."""
-        sets = self._sets(texts)
-        return LabelSets(tuple(sets)) if 0 < len(sets) <= MAX_FUSED_SETS else None
-
-    def tile_features(self, spec: LabelSets):
-        """``features(tile)`` for a local render pass carrying ``spec`` (ghost labels memoised here)."""
+    def render_features(self, spec: LabelSets):
+        """``features(tile)`` for a render pass through the tiles carrying ``spec`` (ghost labels memoised)."""
         return lambda tile: spec.of_tile(self.scene, tile, self._ghost_labels)
 
-    def accept(self, view_name: str, feature: np.ndarray, alpha: np.ndarray, spec: LabelSets) -> None:
-        """Masks from a render pass that carried ``spec``'s channels (feature [H, W, S], alpha [H, W])."""
-        for c, ids in enumerate(spec.sets):
-            m = coverage_mask(feature[..., c], alpha)
-            self._cache[(view_name, ids)] = (np.packbits(m), m.shape)
-
-    def prepare(self, views: Sequence[SegView], texts: Sequence[str], *, channels_per_pass: int = 32) -> None:
-        sets = self._sets(texts)
-        for v in views:
-            todo = [ids for ids in sets if (v.name, ids) not in self._cache]
-            for start in range(0, len(todo), channels_per_pass):
-                chunk = todo[start:start + channels_per_pass]
-                feature, alpha = self._render_features(v.camera, None, chunk)
-                self.accept(v.name, feature, alpha, LabelSets(tuple(chunk)))
+    def _chunk_features(self, chunk):
+        return None  # per tile, in _render_features
 
     def clean_mask(self, view: SegView, ids: tuple[int, ...]) -> np.ndarray:
         key = (view.name, ids)

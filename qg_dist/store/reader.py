@@ -135,12 +135,38 @@ class TileStore:
         if ids.min() < 0 or ids.max() >= self.n_gaussians:
             raise QGInputError(self.url, f"Gaussian id out of range [0, {self.n_gaussians})")
         uniq, inv = np.unique(ids, return_inverse=True)
-        ig = self._root["index"]
-        owner = np.asarray(ig["owner"].get_orthogonal_selection((uniq,)))
-        row = np.asarray(ig["row"].get_orthogonal_selection((uniq,)))
+        owner, row = self._index_column("owner", uniq), self._index_column("row", uniq)
         if np.any(owner < 0) or np.any(row < 0):
             raise QGInputError(f"{self.url}/index", "owner/row index is damaged")
         return owner[inv].astype(np.int32), row[inv].astype(np.int32)
+
+    INDEX_CACHE_BYTES = 64 << 20  # whole chunks of index/owner and index/row kept (LRU)
+
+    def _index_column(self, name: str, uniq: np.ndarray) -> np.ndarray:
+        """index/<name>[uniq] for sorted unique ids, read as whole chunks through a bounded LRU: a query
+        looks up the same neighbourhood of ids many times (fusion, clustering, completion, outputs), and
+        one contiguous chunk read costs far less than a scattered selection."""
+        from collections import OrderedDict
+
+        arr = self._root["index"][name]
+        cs = int(arr.chunks[0])
+        lru = self.__dict__.setdefault("_index_lru", OrderedDict())
+        out = np.empty(len(uniq), np.int64)
+        chunk_of = uniq // cs
+        bounds = np.flatnonzero(np.diff(chunk_of)) + 1
+        for part in np.split(np.arange(len(uniq)), bounds):
+            c = int(chunk_of[part[0]])
+            key = (name, c)
+            block = lru.get(key)
+            if block is None:
+                block = np.asarray(arr[c * cs:min((c + 1) * cs, arr.shape[0])])
+                lru[key] = block
+                while sum(b.nbytes for b in lru.values()) > self.INDEX_CACHE_BYTES and len(lru) > 1:
+                    lru.popitem(last=False)
+            else:
+                lru.move_to_end(key)
+            out[part] = block[uniq[part] - c * cs]
+        return out
 
     def positions_of(self, ids: np.ndarray) -> np.ndarray:
         """Centres [n, 3] float32 of the input vertices ``ids``, reading only the tiles that hold them."""
