@@ -84,9 +84,8 @@ def test_completion_adds_hidden_gaussians_inside_the_hull_but_not_contradicted_o
     assert hull_members(np.empty((0, 3)), pos).sum() == 0
 
 
-def test_cached_votes_equal_plain_votes():
+def test_sparse_view_candidates_equal_plain_votes():
     from qg_dist.cameras.model import Camera
-    from qg_dist.query.lift import view_votes_cached
     from qg_dist.query.views import RenderedView
 
     rng = np.random.default_rng(0)
@@ -99,9 +98,8 @@ def test_cached_votes_equal_plain_votes():
         mask = rng.random((30, 40)) < 0.3
         if k == 2:
             mask[:] = False
-        a, b = view_votes(max_id, mask), view_votes_cached(view, mask)
+        a = view_votes(max_id, mask)
         c = ViewCandidates.of_view(view, mask)  # sparse, what a batch keeps and the run cache persists
         assert c.has_mask == bool(mask.any()) and (c.mask == mask).all()
         for f in ("ids", "inside", "outside"):
-            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
             np.testing.assert_array_equal(getattr(a, f), getattr(c.votes(), f))

@@ -332,3 +332,21 @@ def test_store_tiles_and_ghosts_match_the_in_memory_tiling(store, scene_file):
         assert np.array_equal(disk.ghosts.sh, mem.ghosts.sh) and np.array_equal(disk.clip_lo, mem.clip_lo)
     for name in ("draw_lo", "draw_hi", "draw_max_scale", "bounds_lo", "centre_hi"):
         assert np.allclose(getattr(st.index, name), getattr(index, name)), name
+
+
+def test_byte_lru_keeps_its_budget_and_the_newest_entry():
+    from qg_dist.util.lru import ByteLRU
+
+    lru, loads = ByteLRU(3000), []
+
+    def load(k):
+        loads.append(k)
+        return np.zeros(1000, np.uint8) if k != "big" else np.zeros(5000, np.uint8)
+
+    for k in ("a", "b", "c", "a", "d"):
+        lru.get(k, lambda k=k: load(k))
+    assert loads == ["a", "b", "c", "d"] and lru.bytes == 3000  # "a" was a hit; "b" was evicted for "d"
+    lru.get("b", lambda: load("b"))
+    assert loads[-1] == "b"
+    lru.get("big", lambda: load("big"))  # larger than the budget: kept alone
+    assert lru.bytes == 5000

@@ -171,9 +171,6 @@ class RunCache:
         return RenderedView(index, cam, z["rgb"].astype(np.float32), z["max_id"].astype(np.int64),
                             z["max_weight"].astype(np.float32))
 
-    def has_view(self, cam: Camera) -> bool:
-        return self._view_path(cam).is_file()
-
     def put_view(self, v: RenderedView) -> None:
         atomic_write_bytes(self._view_path(v.camera), _npz_bytes(
             rgb=v.rgb.astype(np.float16), max_id=v.max_id.astype(np.int64), max_weight=v.max_weight.astype(np.float32)))

@@ -40,16 +40,6 @@ def view_votes(max_id: np.ndarray, mask: np.ndarray) -> Votes:
     return Votes(ids.astype(np.int64), inside, total - inside)
 
 
-def view_votes_cached(view, mask: np.ndarray) -> Votes:
-    """``view_votes`` for a RenderedView, reusing its per-view id index (same result, O(pixels))."""
-    if view.max_id.shape != mask.shape:
-        raise ValueError(f"mask shape {mask.shape} differs from the max-weight map's {view.max_id.shape}")
-    ids, valid, inv = view.pixel_ids()
-    inside = np.bincount(inv, weights=mask.ravel()[valid], minlength=len(ids)).astype(np.int64)
-    total = np.bincount(inv, minlength=len(ids)).astype(np.int64)
-    return Votes(ids, inside, total - inside)
-
-
 def merge_votes(parts: list[Votes]) -> Votes:
     """Sum votes over views (sparse)."""
     if not parts:

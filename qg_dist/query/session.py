@@ -163,30 +163,6 @@ class QuerySession:
                 self.run_cache.put_view(v)
         return v
 
-    def render(self, progress: bool = True) -> list[RenderedView]:
-        """Every query view, rendered (or loaded from the run cache), kept in memory."""
-        idx = self.view_indices()
-        missing = [i for i in idx if i not in self._views]
-        if self.run_cache is not None:
-            for i in list(missing):
-                v = self.run_cache.view(i, self.cameras[i])
-                if v is not None:
-                    self._views[i] = v
-                    missing.remove(i)
-        if missing:
-            t0 = time.perf_counter()
-            with self._renderer(progress) as render:
-                for v in render(missing):
-                    self._views[v.index] = v
-                    if self.run_cache is not None:
-                        self.run_cache.put_view(v)
-            self.render_seconds += time.perf_counter() - t0
-        return [self._views[i] for i in idx]
-
-    @property
-    def views(self) -> list[RenderedView] | None:
-        return [self._views[i] for i in self.view_indices()] if self._views else None
-
     # -- candidates --------------------------------------------------------------------------------------
 
     def _cached_candidates(self, texts: list[str], idx: list[int], cands: dict) -> list[int]:

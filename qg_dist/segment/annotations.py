@@ -101,7 +101,7 @@ class AnnotationSegmenter:
     def clean_mask(self, view: SegView, ids: tuple[int, ...]) -> np.ndarray:
         key = (view.name, ids)
         if key not in self._cache:
-            feature, alpha = self._render_features(view.camera, self._set_features(self.labels, [ids]), [ids])
+            feature, alpha = self._render_features(view.camera, self._chunk_features([ids]), [ids])
             m = coverage_mask(feature[..., 0], alpha)
             self._cache[key] = (np.packbits(m), m.shape)
         bits, shape = self._cache[key]
@@ -177,15 +177,6 @@ class StoreAnnotationSegmenter(AnnotationSegmenter):
 
     def _chunk_features(self, chunk):
         return None  # per tile, in _render_features
-
-    def clean_mask(self, view: SegView, ids: tuple[int, ...]) -> np.ndarray:
-        key = (view.name, ids)
-        if key not in self._cache:
-            feature, alpha = self._render_features(view.camera, None, [ids])
-            m = coverage_mask(feature[..., 0], alpha)
-            self._cache[key] = (np.packbits(m), m.shape)
-        bits, shape = self._cache[key]
-        return np.unpackbits(bits, count=shape[0] * shape[1]).reshape(shape).astype(bool)
 
     def _render_features(self, cam, feats, sets) -> tuple[np.ndarray, np.ndarray]:
         from qg_dist.tiles.tile_render import render_store

@@ -43,20 +43,11 @@ LABEL_CACHE_BYTES = 64 << 20  # whole per-tile label arrays kept per store (4 by
 def _tile_labels(store, t: int) -> np.ndarray:
     """The whole int32 label array of tile t, through a bounded LRU on the store: ghost lookups of
     neighbouring tiles hit the same few owners again and again."""
-    from collections import OrderedDict
-
     from qg_dist.store import schema
+    from qg_dist.util.lru import ByteLRU
 
-    lru = store.__dict__.setdefault("_label_lru", OrderedDict())
-    hit = lru.get(t)
-    if hit is not None:
-        lru.move_to_end(t)
-        return hit
-    arr = np.asarray(store._root[f"{schema.tile_group(int(t))}/labels"][...], np.int32)
-    lru[t] = arr
-    while sum(a.nbytes for a in lru.values()) > LABEL_CACHE_BYTES and len(lru) > 1:
-        lru.popitem(last=False)
-    return arr
+    lru = store.__dict__.setdefault("_label_lru", ByteLRU(LABEL_CACHE_BYTES))
+    return lru.get(t, lambda: np.asarray(store._root[f"{schema.tile_group(int(t))}/labels"][...], np.int32))
 
 
 def gather_labels(store, ids: np.ndarray) -> np.ndarray:

@@ -146,25 +146,16 @@ class TileStore:
         """index/<name>[uniq] for sorted unique ids, read as whole chunks through a bounded LRU: a query
         looks up the same neighbourhood of ids many times (fusion, clustering, completion, outputs), and
         one contiguous chunk read costs far less than a scattered selection."""
-        from collections import OrderedDict
+        from qg_dist.util.lru import ByteLRU
 
         arr = self._root["index"][name]
-        cs = int(arr.chunks[0])
-        lru = self.__dict__.setdefault("_index_lru", OrderedDict())
+        cs, n = int(arr.chunks[0]), int(arr.shape[0])
+        lru = self.__dict__.setdefault("_index_lru", ByteLRU(self.INDEX_CACHE_BYTES))
         out = np.empty(len(uniq), np.int64)
         chunk_of = uniq // cs
-        bounds = np.flatnonzero(np.diff(chunk_of)) + 1
-        for part in np.split(np.arange(len(uniq)), bounds):
+        for part in np.split(np.arange(len(uniq)), np.flatnonzero(np.diff(chunk_of)) + 1):
             c = int(chunk_of[part[0]])
-            key = (name, c)
-            block = lru.get(key)
-            if block is None:
-                block = np.asarray(arr[c * cs:min((c + 1) * cs, arr.shape[0])])
-                lru[key] = block
-                while sum(b.nbytes for b in lru.values()) > self.INDEX_CACHE_BYTES and len(lru) > 1:
-                    lru.popitem(last=False)
-            else:
-                lru.move_to_end(key)
+            block = lru.get((name, c), lambda: np.asarray(arr[c * cs:min((c + 1) * cs, n)]))
             out[part] = block[uniq[part] - c * cs]
         return out
 

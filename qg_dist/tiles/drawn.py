@@ -3,7 +3,7 @@
     d = drawn_tile(tile)           # memoised on the tile: rows, ids, clip flags, CPU activations, footprints
     d.footprint(cam)               # conservative pixel rect of everything the tile can put in the image
 
-``drawn_set`` (own Gaussians and ghost copies, in source-id order so depth ties break like the single
+The drawn rows (own Gaussians and ghost copies, in source-id order so depth ties break like the single
 pass) is a copy of the tile's rows; the numba rasterizer's activations (``PreparedScene``: covariances,
 opacities, cut-offs) and the footprint inputs (largest linear scale per row, the clipped rows' reach box)
 do not depend on the camera either. Computing them once per tile instead of once per (tile, view) is what
@@ -76,6 +76,8 @@ class DrawnTile:
     order: np.ndarray | None  # [m] rows of (own, then ghosts) in drawn order; None when drawn = own rows
     max_scale: np.ndarray  # [m] float64 largest linear scale per row
     reach: tuple[np.ndarray, np.ndarray] | None  # the clipped rows' reach within the cell (lo, hi), or None
+    # (free positions, free scales, clipped positions, clipped scales) when any row is clipped, else None
+    split: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
     _prepared: object = None
 
     @property
@@ -90,15 +92,9 @@ class DrawnTile:
     def footprint(self, cam: Camera):
         from qg_dist.tiles.tile_render import box_footprint, intersect_rect, union_rect_opt
 
-        if not self.clip.any():
+        if self.split is None:
             return footprint_fast(self.scene.positions, self.max_scale, cam)
-        parts = self.__dict__.get("_parts")
-        if parts is None:  # the free and the clipped rows' footprint inputs, split once
-            free = ~self.clip
-            parts = self.__dict__["_parts"] = (
-                np.ascontiguousarray(self.scene.positions[free]), np.ascontiguousarray(self.max_scale[free]),
-                np.ascontiguousarray(self.scene.positions[self.clip]), np.ascontiguousarray(self.max_scale[self.clip]))
-        fpos, fs, cpos, cs = parts
+        fpos, fs, cpos, cs = self.split
         own = footprint_fast(fpos, fs, cam) if len(fpos) else None
         clipped = None
         if self.reach is not None:
@@ -118,14 +114,17 @@ def _make(tile) -> DrawnTile:
         scene, ids = both.subset(order), raw[order]
         clip = np.concatenate([tile.shared, np.ones(len(tile.ghosts), bool)])[order]
     max_scale = np.exp(np.asarray(scene.scales, np.float64).max(axis=1)) if len(scene) else np.zeros(0)
-    reach = None
+    reach = split = None
     if clip.any():
         p = np.asarray(scene.positions[clip], np.float64)
         rad = ghost_radius(scene.scales[clip])[:, None]
         lo = np.maximum((p - rad).min(axis=0), tile.clip_lo)
         hi = np.minimum((p + rad).max(axis=0), tile.clip_hi)
         reach = None if np.any(lo > hi) else (lo, hi)
-    return DrawnTile(scene, ids, clip, order, max_scale, reach)
+        free = ~clip
+        split = (np.ascontiguousarray(scene.positions[free]), np.ascontiguousarray(max_scale[free]),
+                 np.ascontiguousarray(scene.positions[clip]), np.ascontiguousarray(max_scale[clip]))
+    return DrawnTile(scene, ids, clip, order, max_scale, reach, split)
 
 
 def drawn_tile(tile) -> DrawnTile:

@@ -18,7 +18,7 @@ so every pixel a Gaussian touches lies within ``3 j s_max / z + 4.5`` pixels of 
   boxes that meet the image.
 - Gaussians drawn *clipped* to the cell (ghosts and shared ones, :mod:`qg_dist.tiles.clip_raster`) land
   only on rays through the cell within their reach: ``box_footprint`` of that box, intersected with their
-  splat footprint (``clipped_footprint``; from the index: ``tile_index_footprint``).
+  splat footprint (``qg_dist.tiles.drawn.DrawnTile.footprint``; from the index: ``tile_index_footprint``).
 
 The tile is then rendered through a *cropped camera*: the same rays (principal point shifted by the
 rect's corner) and the full frame's FOV clamp, so each pixel gets exactly the value the full-frame
@@ -36,7 +36,6 @@ import numpy as np
 from qg_dist.cameras.model import Camera
 from qg_dist.render.project import FOV_CLAMP, Z_NEAR
 from qg_dist.render.types import RenderPartial
-from qg_dist.scene.model import GaussianScene
 from qg_dist.store.kdtree import KdTree
 from qg_dist.store.order import camera_order
 from qg_dist.store.tile import Tile, TileIndex
@@ -144,24 +143,6 @@ def union_rect_opt(a: Rect | None, b: Rect | None) -> Rect | None:
     return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
 
 
-def clipped_footprint(positions: np.ndarray, log_scales: np.ndarray, clip_lo: np.ndarray, clip_hi: np.ndarray,
-                      cam: Camera) -> Rect | None:
-    """Where Gaussians drawn clipped to the cell [clip_lo, clip_hi) can land: their splat footprint within
-    the rays through the cell part of their reach (centre +- GHOST_SIGMAS largest sigmas)."""
-    fp = splat_footprint(positions, log_scales, cam)
-    if fp is None:
-        return None
-    from qg_dist.store.tile import ghost_radius
-
-    rad = ghost_radius(log_scales)[:, None]
-    p = np.asarray(positions, np.float64)
-    lo = np.maximum((p - rad).min(axis=0), clip_lo)
-    hi = np.minimum((p + rad).max(axis=0), clip_hi)
-    if np.any(lo > hi):
-        return None
-    return intersect_rect(fp, box_footprint(lo, hi, cam))
-
-
 def splat_footprint(positions: np.ndarray, log_scales: np.ndarray, cam: Camera) -> Rect | None:
     """Conservative pixel rect of the Gaussians ``positions`` [n, 3] / ``log_scales`` [n, 3] (union of the
     per-Gaussian boxes that meet the image), or None when none can reach it."""
@@ -196,14 +177,6 @@ def _render_partial(scene, cam: Camera, *, backend: str, features, ids, device: 
     from qg_dist.render.api import render_partial
 
     return render_partial(scene, cam, backend=backend, features=features, ids=ids, device=device)
-
-
-def drawn_set(tile: Tile) -> tuple[GaussianScene, np.ndarray, np.ndarray]:
-    """(scene, ids, clip flags) the tile draws: its own Gaussians and its ghosts, by source index."""
-    from qg_dist.tiles.drawn import drawn_tile
-
-    d = drawn_tile(tile)
-    return d.scene, d.ids, d.clip
 
 
 def render_tile(tile: Tile, cam: Camera, *, backend: str = "cpu", features: np.ndarray | None = None,
