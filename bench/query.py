@@ -175,7 +175,7 @@ def speed(args) -> None:
     qg = [str(ROOT / ".venv" / "bin" / "qg")] if (ROOT / ".venv" / "bin" / "qg").exists() else [sys.executable, "-m", "qg_dist.cli.main"]
     common = ["--views", "24", "--out"]
     _timed(qg + ["query", str(data / "scene.ply"), queries[0]] + common + [str(data / "warmup")])  # numba cache
-    colds = [_timed(qg + ["query", str(data / "scene.ply"), q] + common + [str(data / f"cold{k}")]) for k, q in enumerate(queries[:3])]
+    colds = [_timed(qg + ["query", str(data / "scene.ply"), q] + common + [str(data / f"cold{k}")]) for k, q in enumerate(queries[:5])]
     batch = _timed(qg + ["batch", str(data / "scene.ply"), "--queries", str(qfile)] + common + [str(data / "batch")])
     run = json.loads((data / "batch" / "run.json").read_text())
     w, h = cams[q_idx[0]].width, cams[q_idx[0]].height
@@ -185,7 +185,7 @@ def speed(args) -> None:
           "segment, lift, fuse, cluster, complete, write outputs).\n")
     print("| run | seconds |")
     print("|---|---:|")
-    print(f"| cold `qg query` (median of 3 queries) | {np.median(colds):.2f} |")
+    print(f"| cold `qg query` (median of 5 queries; min-max {min(colds):.2f}-{max(colds):.2f}) | {np.median(colds):.2f} |")
     print(f"| `qg batch` of {len(queries)} queries | {batch:.2f} |")
     print(f"| batch / cold query | {batch / np.median(colds):.2f}x |")
     print(f"| batch render of the {len(run['query_views'])} views (once) | {run['render_seconds']:.2f} |")

@@ -46,6 +46,28 @@ def test_store_positions_match_the_array(city_small, city_store):
     assert len(small.sample(1000)) >= 900
 
 
+def test_subset_lookups_come_from_the_memo_and_agree(city_small, city_store):
+    """A query takes all its candidates, then subsets: those skip the id index (locate and take memos)
+    and give what a fresh store gives; ids outside the memo are located again."""
+    scene = load_scene(city_small / "scene.ply")
+    rng = np.random.default_rng(3)
+    big = rng.choice(len(scene), 2000, replace=False)
+    sub = rng.permutation(np.concatenate([big[:300], big[:50]]))  # any order, repeats
+    store = open_store(city_store)
+    st = StorePositions(store)
+    np.testing.assert_array_equal(st.take(big), scene.positions[big])
+    calls = []
+    index_column = store._index_column
+    store._index_column = lambda name, uniq: calls.append(name) or index_column(name, uniq)
+    np.testing.assert_array_equal(st.take(sub), scene.positions[sub])
+    np.testing.assert_array_equal(np.c_[store.locate(sub)], np.c_[open_store(city_store).locate(sub)])
+    assert calls == []  # both answered from the memos
+    other = np.setdiff1d(np.arange(len(scene)), big)[:40]
+    np.testing.assert_array_equal(st.take(other), scene.positions[other])
+    assert calls == ["owner", "row"]
+    np.testing.assert_array_equal(st.take(np.zeros(0, np.int64)), np.zeros((0, 3), np.float32))
+
+
 def test_gather_keeps_input_order_of_ids(city_small, city_store):
     from qg_dist.store.gather import gather_labels, gather_scene
 

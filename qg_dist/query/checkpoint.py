@@ -34,6 +34,7 @@ from qg_dist.cameras.model import Camera
 from qg_dist.query.lift import Votes
 from qg_dist.query.views import RenderedView
 from qg_dist.util.atomic import atomic_write_bytes
+from qg_dist.util.images import to_uint8
 
 FORMAT = 1  # bump when the stored layout or the meaning of a key changes
 
@@ -168,12 +169,18 @@ class RunCache:
         if z is None or z["max_id"].shape != (cam.height, cam.width):
             return None
         self.views_loaded += 1
-        return RenderedView(index, cam, z["rgb"].astype(np.float32), z["max_id"].astype(np.int64),
-                            z["max_weight"].astype(np.float32))
+        rgb = z["rgb"]
+        rgb = rgb.astype(np.float32) / np.float32(255.0) if rgb.dtype == np.uint8 else rgb.astype(np.float32)
+        return RenderedView(index, cam, rgb, z["max_id"].astype(np.int64), z["max_weight"].astype(np.float32))
 
     def put_view(self, v: RenderedView) -> None:
+        """The image as 8-bit (what a segmenter or a preview takes anyway), the max-weight ids as int32 when
+        they fit: 2.75 MB for a 512x512 view instead of 4.5, written in half the time."""
+        ids = v.max_id
+        small = ids.size == 0 or int(ids.max()) < np.iinfo(np.int32).max
         atomic_write_bytes(self._view_path(v.camera), _npz_bytes(
-            rgb=v.rgb.astype(np.float16), max_id=v.max_id.astype(np.int64), max_weight=v.max_weight.astype(np.float32)))
+            rgb=to_uint8(v.rgb), max_id=ids.astype(np.int32 if small else np.int64),
+            max_weight=v.max_weight.astype(np.float32)))
         self.views_stored += 1
 
     # -- per-view totals and per-(query, view) candidates ----------------------------------------------

@@ -25,9 +25,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from qg_dist.query.dbscan import dbscan
+from qg_dist.query.knn import kth_neighbour_distance
 
 
 @dataclass(frozen=True)
@@ -59,8 +59,8 @@ def knn_scale(points: np.ndarray, k: int, quantile: float, *, sample: int = 2000
     k = min(k, n - 1)
     rng = np.random.default_rng(seed)
     q = points if n <= sample else points[rng.choice(n, sample, replace=False)]
-    d, _ = cKDTree(points).query(q, k=k + 1)
-    return float(np.quantile(d[:, k], quantile))
+    d = kth_neighbour_distance(points, q, k)  # q are points: each is its own 0-th neighbour
+    return float(np.quantile(d, quantile))
 
 
 def mean_pairwise_distance(points: np.ndarray, *, sample: int = 1500, seed: int = 0) -> float:

@@ -11,10 +11,10 @@ a wall behind a lamp) is left out. Cost: one pass over the Gaussians inside the 
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 from qg_dist.query.lift import Votes
 from qg_dist.query.positions import as_positions
+from qg_dist.query.voxels import dilate as dilate_grid, fill_holes
 
 
 def hull_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, resolution: int = 96, dilate: int = 1) -> np.ndarray:
@@ -30,8 +30,8 @@ def hull_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, resolution: int 
     k = np.floor((core_pos - origin) / cell).astype(int)
     grid[k[:, 0], k[:, 1], k[:, 2]] = True
     if dilate:
-        grid = ndimage.binary_dilation(grid, iterations=dilate)
-    grid = ndimage.binary_fill_holes(grid)
+        grid = dilate_grid(grid, dilate)
+    grid = fill_holes(grid)
     kc = np.floor((cand_pos - origin) / cell).astype(int)
     inside = np.all((kc >= 0) & (kc < shape), axis=1)
     out = np.zeros(len(cand_pos), bool)

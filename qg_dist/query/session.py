@@ -89,6 +89,7 @@ class QuerySession:
     seg_key: str = ""  # segmenter identity (checkpoint.segmenter_identity): part of every candidate's key
     view_batch: int = 8  # views rendered, segmented and persisted together
     _positions: object = None
+    _prepared: object = None  # _render_scene()
     _views: dict = field(default_factory=dict)  # camera index -> RenderedView kept in memory
     _totals: dict = field(default_factory=dict)  # camera index -> ViewTotals
     ray_stats: dict = field(default_factory=dict)  # executor "ray": actors' and reducers' peak RSS (run.json)
@@ -103,6 +104,18 @@ class QuerySession:
             self._positions = (StorePositions(self.scene) if isinstance(self.scene, TileStore)
                                else ArrayPositions(self.scene.positions))
         return self._positions
+
+    def _render_scene(self):
+        """What the local renderer takes: a store as is, a scene with its cpu activations made once per job."""
+        if self._prepared is None:
+            from qg_dist.store.reader import TileStore
+
+            self._prepared = self.scene
+            if self.cfg.render.backend == "cpu" and not isinstance(self.scene, TileStore):
+                from qg_dist.render.cpu import prepare
+
+                self._prepared = prepare(self.scene)
+        return self._prepared
 
     def view_indices(self) -> list[int]:
         idx = query_view_indices(len(self.cameras), holdout_every=self.cfg.query.holdout_every,
@@ -130,7 +143,7 @@ class QuerySession:
                 """label_sets: label channels of the annotations segmenter carried by the same pass."""
                 if self.executor != "ray":
                     feats = None if label_sets is None else self.segmenter.render_features(label_sets)
-                    return render_views(self.scene, self.cameras, idx, backend=self.cfg.render.backend,
+                    return render_views(self._render_scene(), self.cameras, idx, backend=self.cfg.render.backend,
                                         progress=False, cache=self.tile_cache, features=feats)
                 if not ex:
                     from qg_dist.dist.executor import RayExecutor

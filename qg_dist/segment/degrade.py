@@ -12,7 +12,6 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 
 @dataclass(frozen=True)
@@ -35,6 +34,8 @@ class Degradation:
         if self.drop and rng.random() < self.drop:
             return np.zeros_like(mask)
         out = mask.copy()
+        if self.erode or self.dilate:
+            from scipy import ndimage  # only degraded runs pay its import
         if self.erode:
             out = ndimage.binary_erosion(out, structure=np.ones((2 * self.erode + 1,) * 2, bool))
         if self.dilate:

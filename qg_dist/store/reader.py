@@ -135,12 +135,25 @@ class TileStore:
         if ids.min() < 0 or ids.max() >= self.n_gaussians:
             raise QGInputError(self.url, f"Gaussian id out of range [0, {self.n_gaussians})")
         uniq, inv = np.unique(ids, return_inverse=True)
+        memo = self.__dict__.get("_locate_memo")
+        if memo is not None:  # a subset of the last ids located (a query's later stages): no index reads
+            k = np.minimum(np.searchsorted(memo[0], uniq), len(memo[0]) - 1)
+            if np.array_equal(memo[0][k], uniq):
+                return memo[1][k][inv], memo[2][k][inv]
         owner, row = self._index_column("owner", uniq), self._index_column("row", uniq)
         if np.any(owner < 0) or np.any(row < 0):
             raise QGInputError(f"{self.url}/index", "owner/row index is damaged")
-        return owner[inv].astype(np.int32), row[inv].astype(np.int32)
+        owner, row = owner.astype(np.int32), row.astype(np.int32)
+        if len(uniq) * 16 <= self.LOCATE_MEMO_BYTES:
+            self.__dict__["_locate_memo"] = (uniq, owner, row)
+        return owner[inv], row[inv]
 
-    INDEX_CACHE_BYTES = 64 << 20  # whole chunks of index/owner and index/row kept (LRU)
+    LOCATE_MEMO_BYTES = 64 << 20  # the last located id set (ids int64, owner and row int32)
+
+    # whole chunks of index/owner and index/row kept (LRU): 8 bytes per Gaussian hold the whole index of a
+    # 1.6e7-Gaussian store. Below the index size a query's sweeps over ids spread across the city thrash it
+    # (a 1e7 store needs 78 MB: at 64 MB every lookup re-read every chunk, 9 s of a warm category query).
+    INDEX_CACHE_BYTES = 128 << 20
 
     def _index_column(self, name: str, uniq: np.ndarray) -> np.ndarray:
         """index/<name>[uniq] for sorted unique ids, read as whole chunks through a bounded LRU: a query

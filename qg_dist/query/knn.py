@@ -1,0 +1,97 @@
+"""Exact k-th nearest-neighbour distances on a uniform grid (numba): the clustering's scale estimate.
+
+    d = kth_neighbour_distance(points, queries, k)   # [m] float64, distance from each query to its k-th
+                                                     # nearest point (a query that is itself a point counts
+                                                     # itself as its 0-th neighbour, as cKDTree does)
+
+The points are bucketed on a grid of about ``per_cell`` points per occupied cell; each query visits shells of
+cells around its own, nearest first, and stops once it holds k + 1 candidates no farther than the radius the
+visited shells cover, so the answer is exact (tested against scipy's cKDTree). It replaces a cKDTree whose
+import alone (scipy.spatial, ~0.6 s) was a tenth of a warm query. Memory: O(n) for the sorted points and
+their cell keys, O(cells) offsets with cells <= 8 n; time ~ O(m k) for points spread over surfaces.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+def kth_neighbour_distance(points: np.ndarray, queries: np.ndarray, k: int, *, per_cell: float = 4.0) -> np.ndarray:
+    """[m] float64: Euclidean distance from each of queries [m, 3] to its k-th nearest of points [n, 3]
+    (k >= 0; k = 0 is the nearest). inf where fewer than k + 1 points exist."""
+    pts = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
+    q = np.ascontiguousarray(queries, np.float64).reshape(-1, 3)
+    if k < 0:
+        raise ValueError(f"k must be >= 0, got {k}")
+    n = len(pts)
+    if len(q) == 0:
+        return np.zeros(0)
+    if n < k + 1:
+        return np.full(len(q), np.inf)
+    lo = pts.min(axis=0)
+    ext = np.maximum(pts.max(axis=0) - lo, 1e-9)
+    # cell edge for ~per_cell points per cell on a volume fill; clamp the grid to <= 8 n cells
+    h = float(np.cbrt(np.prod(ext) * per_cell / n))
+    h = max(h, float(ext.max()) / 2048.0, 1e-12)
+    while np.prod(np.floor(ext / h) + 1) > 8 * n + 64:
+        h *= 1.5
+    dims = (np.floor(ext / h) + 1).astype(np.int64)
+    cell = np.minimum(np.floor((pts - lo) / h).astype(np.int64), dims - 1)
+    key = cell[:, 0] + dims[0] * (cell[:, 1] + dims[1] * cell[:, 2])
+    order = np.argsort(key, kind="stable")
+    sorted_pts = np.ascontiguousarray(pts[order])
+    start = np.searchsorted(key[order], np.arange(int(np.prod(dims)) + 1)).astype(np.int64)
+    return _kth(sorted_pts, start, dims, lo, h, q, int(k))
+
+
+@njit(parallel=True, cache=True)
+def _kth(pts, start, dims, lo, h, q, k):
+    m = q.shape[0]
+    out = np.empty(m)
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    rmax = max(nx, max(ny, nz))
+    for i in prange(m):
+        best = np.full(k + 1, np.inf)  # squared distances, ascending
+        qx, qy, qz = q[i, 0], q[i, 1], q[i, 2]
+        cx = min(max(int(math.floor((qx - lo[0]) / h)), 0), nx - 1)
+        cy = min(max(int(math.floor((qy - lo[1]) / h)), 0), ny - 1)
+        cz = min(max(int(math.floor((qz - lo[2]) / h)), 0), nz - 1)
+        # distance from the query to the faces of its cell box, the part of a shell's radius it cannot rely on
+        slack = 0.0
+        for d, c, x in ((0, cx, qx), (1, cy, qy), (2, cz, qz)):
+            a = lo[d] + c * h
+            slack = max(slack, max(a - x, x - (a + h)))  # > 0 only when the query is outside the grid
+        for r in range(rmax + 1):
+            for z in range(cz - r, cz + r + 1):
+                if z < 0 or z >= nz:
+                    continue
+                for y in range(cy - r, cy + r + 1):
+                    if y < 0 or y >= ny:
+                        continue
+                    edge = abs(z - cz) == r or abs(y - cy) == r
+                    step = 1 if edge else 2 * r  # inner rows: only the two cells on the shell
+                    x = cx - r
+                    while x <= cx + r:
+                        if 0 <= x < nx:
+                            c = x + nx * (y + ny * z)
+                            for j in range(start[c], start[c + 1]):
+                                dx = pts[j, 0] - qx
+                                dy = pts[j, 1] - qy
+                                dz = pts[j, 2] - qz
+                                d2 = dx * dx + dy * dy + dz * dz
+                                if d2 < best[k]:
+                                    p = k
+                                    while p > 0 and best[p - 1] > d2:
+                                        best[p] = best[p - 1]
+                                        p -= 1
+                                    best[p] = d2
+                        x += step if step > 0 else 1
+            # every point outside the shells visited is farther than r * h - slack
+            cover = r * h - slack
+            if best[k] < np.inf and cover > 0.0 and best[k] <= cover * cover:
+                break
+        out[i] = math.sqrt(best[k])
+    return out
