@@ -55,3 +55,17 @@ def test_dilate_and_fill_holes_equal_scipy(seed):
     np.testing.assert_array_equal(fill_holes(g), ndimage.binary_fill_holes(g))
     assert fill_holes(g)[5, 5, 5]
     np.testing.assert_array_equal(fill_holes(np.zeros((0, 4, 4), bool)), np.zeros((0, 4, 4), bool))
+
+
+@pytest.mark.parametrize("n, top", [(0, 5), (1, 5), (3000, 100), (3000, 10**6), (4096, 4096)])
+def test_unique_inverse_equals_np_unique(n, top):
+    from qg_dist.query.views import unique_inverse
+
+    flat = np.random.default_rng(n + top).integers(-1, top, n)  # -1: pixels no Gaussian won
+    ids, valid, inv = unique_inverse(flat)
+    want_valid = np.flatnonzero(flat >= 0)
+    want_ids, want_inv = np.unique(flat[want_valid], return_inverse=True)
+    np.testing.assert_array_equal(valid, want_valid)
+    np.testing.assert_array_equal(ids, want_ids)
+    np.testing.assert_array_equal(inv, want_inv.ravel())
+    assert ids.dtype == inv.dtype == np.int64

@@ -29,12 +29,30 @@ class RenderedView:
         shared by every query of a batch (the per-query vote count is then a bincount, no sort)."""
         cache = getattr(self, "_pixel_ids", None)
         if cache is None:
-            flat = self.max_id.ravel()
-            valid = np.flatnonzero(flat >= 0)
-            ids, inv = np.unique(flat[valid], return_inverse=True)
-            cache = (ids.astype(np.int64), valid, inv.ravel())
+            cache = unique_inverse(self.max_id.ravel())
             self._pixel_ids = cache
         return cache
+
+
+def unique_inverse(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(sorted unique ids [k] int64, flat indices [m] of the entries >= 0, inverse [m] into ids): what
+    ``np.unique(flat[valid], return_inverse=True)`` gives. When the ids are below 8x the number of entries
+    (a scene of up to a few million Gaussians seen at 512x512), through a dense count and rank table:
+    O(ids + entries), ~10x faster than the sort."""
+    flat = np.asarray(flat).ravel()
+    valid = np.flatnonzero(flat >= 0)
+    vals = flat[valid].astype(np.int64, copy=False)
+    if len(vals) == 0:
+        return np.zeros(0, np.int64), valid, np.zeros(0, np.int64)
+    top = int(vals.max()) + 1
+    if top > 8 * len(vals):
+        ids, inv = np.unique(vals, return_inverse=True)
+        return ids.astype(np.int64), valid, inv.ravel().astype(np.int64)
+    seen = np.zeros(top, bool)
+    seen[vals] = True
+    ids = np.flatnonzero(seen)
+    rank = np.cumsum(seen) - 1
+    return ids, valid, rank[vals]
 
 
 def is_held_out(index: int, holdout_every: int) -> bool:
