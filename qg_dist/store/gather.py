@@ -14,17 +14,22 @@ from qg_dist.errors import QGInputError
 from qg_dist.scene.model import GaussianScene
 
 
-def gather_scene(store, ids: np.ndarray, *, load=None) -> GaussianScene:
+def gather_scene(store, ids: np.ndarray, *, load=None, cached=None) -> GaussianScene:
     """The Gaussians ``ids`` (input vertex ids, any order) as a scene, rows in the order of ``ids``;
-    ``load(tile_id) -> Tile`` (e.g. a TileCache's) instead of reading each tile from the store."""
+    ``load(tile_id) -> Tile`` (e.g. a TileCache's) instead of reading each tile from the store;
+    ``cached(tile_id) -> Tile | None``: a tile held in memory, else only the chunks holding the rows are read."""
     load = load or (lambda t: store.load_tile(t, ghosts=False))
     ids = np.asarray(ids, np.int64).reshape(-1)
     tiles, rows = store.locate(ids)
     parts, where = [], []
     for t in np.unique(tiles):
         sel = np.flatnonzero(tiles == t)
-        tile = load(int(t))
-        parts.append(tile.scene.subset(rows[sel]))
+        tile = None if cached is None else cached(int(t))
+        if tile is not None:
+            parts.append(tile.scene.subset(rows[sel]))
+        else:  # read the rows only: sorted unique for the store, then back to this selection's order
+            u, inv = np.unique(rows[sel], return_inverse=True)
+            parts.append(store.read_rows(int(t), u).subset(inv.ravel()))
         where.append(sel)
     if not parts:
         tile = load(int(np.argmax(store.index.count)))

@@ -108,6 +108,28 @@ class TileStore:
             tile.clip_lo, tile.clip_hi = clip_box(self.tree, t)
         return tile
 
+    def read_rows(self, tile_id: int, rows: np.ndarray) -> GaussianScene:
+        """Rows ``rows`` (sorted, unique) of tile ``tile_id`` as a scene, reading only the chunks that hold
+        them: an instance's PLY needs a few thousand rows of a 250,000-row tile."""
+        t = int(tile_id)
+        where = self.tile_url(t)
+        g = self._root[schema.tile_group(t)]
+        rows = np.asarray(rows, np.int64)
+
+        def col(name):
+            try:
+                arr = g[name]
+                return np.asarray(arr.get_orthogonal_selection((rows,) + (slice(None),) * (arr.ndim - 1)))
+            except Exception as exc:
+                raise QGInputError(where, f"tile {t}: array {name} cannot be read ({type(exc).__name__}: "
+                                          f"{exc}); the store is damaged: re-run qg tile --overwrite") from None
+
+        return GaussianScene(
+            positions=col("positions"), scales=col("scales"), quats=col("quats"), opacity=col("opacity"),
+            sh=col("sh"), normals=col("normals") if self._has_column("normals") else None,
+            extra={e: col(f"extra/{e}") for e in self.attrs.get("extra", [])},
+        )
+
     def _read(self, g, name: str, t: int, where: str, n: int, verify: bool) -> np.ndarray:
         try:
             arr = g[name]

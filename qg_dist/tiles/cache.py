@@ -39,6 +39,11 @@ class TileCache:
         self.bytes = 0
         self.hits = self.misses = 0
 
+    def peek(self, tile_id: int) -> Tile | None:
+        """The tile if it is cached (no read, no LRU update), else None."""
+        hit = self._tiles.get(int(tile_id))
+        return None if hit is None else hit[0]
+
     def load(self, tile_id: int) -> Tile:
         t = int(tile_id)
         hit = self._tiles.get(t)
