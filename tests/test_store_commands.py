@@ -84,7 +84,7 @@ def test_gather_keeps_input_order_of_ids(city_small, city_store):
     cache = TileCache(store, 1 << 30)
     for t in range(0, store.n_tiles, 2):  # half the tiles in memory, half read row by row
         cache.load(t)
-    mixed = gather_scene(store, np.r_[ids, ids[:7]], load=cache.load, cached=cache.peek)
+    mixed = gather_scene(store, np.r_[ids, ids[:7]], cached=cache.peek)
     for name in ("positions", "scales", "quats", "opacity", "sh"):
         np.testing.assert_array_equal(getattr(mixed, name), getattr(scene.subset(np.r_[ids, ids[:7]]), name))
     np.testing.assert_array_equal(gather_labels(store, ids), labels[ids])

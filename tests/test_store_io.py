@@ -350,3 +350,19 @@ def test_byte_lru_keeps_its_budget_and_the_newest_entry():
     assert loads[-1] == "b"
     lru.get("big", lambda: load("big"))  # larger than the budget: kept alone
     assert lru.bytes == 5000
+
+
+def test_subset_memo_answers_subsets_of_the_last_set_only():
+    from qg_dist.util.lru import SubsetMemo
+
+    memo = SubsetMemo(1 << 20)
+    ids = np.array([3, 8, 20, 41], np.int64)
+    memo.put(ids, ids * 10, ids.astype(np.int32) + 1)
+    a, b = memo.get(np.array([41, 3, 3, 20]))  # any order, repeats
+    np.testing.assert_array_equal(a, [410, 30, 30, 200])
+    np.testing.assert_array_equal(b, [42, 4, 4, 21])
+    assert memo.get(np.array([3, 9])) is None and memo.get(np.array([99])) is None
+    assert memo.get(np.zeros(0, np.int64)) is None
+    small = SubsetMemo(40)  # 4 ids x (8 + 8) bytes do not fit: nothing kept
+    small.put(ids, ids * 10)
+    assert small.get(ids[:1]) is None

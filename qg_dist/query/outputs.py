@@ -73,8 +73,7 @@ def scene_subset(scene, ids: np.ndarray, *, cache=None) -> GaussianScene:
     if _is_store(scene):
         from qg_dist.store.gather import gather_scene
 
-        return gather_scene(scene, ids, load=None if cache is None else cache.load,
-                            cached=(lambda t: None) if cache is None else cache.peek)
+        return gather_scene(scene, ids, cached=None if cache is None else cache.peek)
     return scene.subset(ids)
 
 

@@ -20,6 +20,8 @@ from collections import OrderedDict
 
 import numpy as np
 
+from qg_dist.util.lru import SubsetMemo
+
 
 class ArrayPositions:
     """Centres held in memory: ``positions`` [N, 3], row = input vertex id."""
@@ -52,8 +54,7 @@ class StorePositions:
     def __init__(self, store, *, cache_bytes: int = 256 << 20, memo_bytes: int = 64 << 20):
         self.store = store
         self.cache_bytes = int(cache_bytes)
-        self.memo_bytes = int(memo_bytes)  # the centres of the last take (_from_memo)
-        self._memo: tuple[np.ndarray, np.ndarray] | None = None
+        self._memo = SubsetMemo(memo_bytes)  # the centres of the last computed take
         self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._bytes = 0
         self.tiles_read = 0
@@ -91,32 +92,18 @@ class StorePositions:
 
     def take(self, ids: np.ndarray) -> np.ndarray:
         ids = np.asarray(ids, np.int64).reshape(-1)
-        hit = self._from_memo(ids)
+        hit = self._memo.get(ids)  # a subset of the last take's ids: no index lookup, no tile read
         if hit is not None:
-            return hit
+            return hit[0]
         tiles, rows = self.store.locate(ids)
         out = np.empty((len(ids), 3), np.float32)
         for t in np.unique(tiles):
             sel = tiles == t
             out[sel] = self._tile(int(t))[0][rows[sel]]
-        if 0 < len(ids) and len(ids) * self.MEMO_BYTES_PER_ID <= self.memo_bytes:
+        if len(ids) * 20 <= self._memo.budget:  # skip the unique sort when it cannot be kept
             uniq, first = np.unique(ids, return_index=True)
-            self._memo = (uniq, out[first])
+            self._memo.put(uniq, out[first])
         return out
-
-    MEMO_BYTES_PER_ID = 20  # id int64 + centre 3 x float32
-
-    def _from_memo(self, ids: np.ndarray) -> np.ndarray | None:
-        """The centres of ``ids`` when the last computed take held them all (None otherwise). A query takes
-        the centres of all its candidates first (fusion), then subsets of them (clustering, completion):
-        those are answered here, without locating ids in the store's index again."""
-        if self._memo is None or len(ids) == 0:
-            return None
-        mid, mpos = self._memo
-        k = np.minimum(np.searchsorted(mid, ids), len(mid) - 1)
-        if not np.array_equal(mid[k], ids):
-            return None
-        return mpos[k]
 
     def tiles_meeting(self, lo, hi) -> np.ndarray:
         """Tiles whose centre bounds meet the box [lo, hi] (the others cannot hold a centre inside it)."""

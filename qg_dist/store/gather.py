@@ -14,11 +14,10 @@ from qg_dist.errors import QGInputError
 from qg_dist.scene.model import GaussianScene
 
 
-def gather_scene(store, ids: np.ndarray, *, load=None, cached=None) -> GaussianScene:
+def gather_scene(store, ids: np.ndarray, *, cached=None) -> GaussianScene:
     """The Gaussians ``ids`` (input vertex ids, any order) as a scene, rows in the order of ``ids``;
-    ``load(tile_id) -> Tile`` (e.g. a TileCache's) instead of reading each tile from the store;
-    ``cached(tile_id) -> Tile | None``: a tile held in memory, else only the chunks holding the rows are read."""
-    load = load or (lambda t: store.load_tile(t, ghosts=False))
+    ``cached(tile_id) -> Tile | None`` (e.g. a TileCache's peek): a tile held in memory, used as is; from
+    any other tile only the chunks holding the rows are read."""
     ids = np.asarray(ids, np.int64).reshape(-1)
     tiles, rows = store.locate(ids)
     parts, where = [], []
@@ -31,9 +30,8 @@ def gather_scene(store, ids: np.ndarray, *, load=None, cached=None) -> GaussianS
             u, inv = np.unique(rows[sel], return_inverse=True)
             parts.append(store.read_rows(int(t), u).subset(inv.ravel()))
         where.append(sel)
-    if not parts:
-        tile = load(int(np.argmax(store.index.count)))
-        return tile.scene.subset(np.zeros(0, np.int64))
+    if not parts:  # no rows: an empty scene with the store's columns
+        return store.read_rows(int(np.argmax(store.index.count)), np.zeros(0, np.int64))
     sub = GaussianScene.concatenate(parts) if len(parts) > 1 else parts[0]
     if len(parts) > 1 and parts[0].extra:  # concatenate drops the extra per-vertex properties
         sub.extra = {k: np.concatenate([p.extra[k] for p in parts]) for k in parts[0].extra}

@@ -90,11 +90,7 @@ class TileStore:
         src = cols["source_index"]
         if verify and n and (src.min() < 0 or np.any(np.diff(src) <= 0) or src.max() >= self.n_gaussians):
             raise QGInputError(where, f"tile {t}: source_index is damaged (not increasing ids in [0, N))")
-        scene = GaussianScene(
-            positions=cols["positions"], scales=cols["scales"], quats=cols["quats"], opacity=cols["opacity"],
-            sh=cols["sh"], normals=cols.get("normals"),
-            extra={e: cols[f"extra/{e}"] for e in self.attrs.get("extra", [])},
-        )
+        scene = self._scene_of(cols.__getitem__)
         tile = Tile(t, scene, src.astype(np.int64, copy=False), cols.get("labels"))
         if ghosts:
             shared = self._read(g, "shared", t, where, int(self.index.count[t]), verify)
@@ -124,6 +120,10 @@ class TileStore:
                 raise QGInputError(where, f"tile {t}: array {name} cannot be read ({type(exc).__name__}: "
                                           f"{exc}); the store is damaged: re-run qg tile --overwrite") from None
 
+        return self._scene_of(col)
+
+    def _scene_of(self, col) -> GaussianScene:
+        """A tile's scene from ``col(name) -> array`` for each stored column."""
         return GaussianScene(
             positions=col("positions"), scales=col("scales"), quats=col("quats"), opacity=col("opacity"),
             sh=col("sh"), normals=col("normals") if self._has_column("normals") else None,
@@ -156,18 +156,18 @@ class TileStore:
             return np.zeros(0, np.int32), np.zeros(0, np.int32)
         if ids.min() < 0 or ids.max() >= self.n_gaussians:
             raise QGInputError(self.url, f"Gaussian id out of range [0, {self.n_gaussians})")
+        from qg_dist.util.lru import SubsetMemo
+
         uniq, inv = np.unique(ids, return_inverse=True)
-        memo = self.__dict__.get("_locate_memo")
-        if memo is not None:  # a subset of the last ids located (a query's later stages): no index reads
-            k = np.minimum(np.searchsorted(memo[0], uniq), len(memo[0]) - 1)
-            if np.array_equal(memo[0][k], uniq):
-                return memo[1][k][inv], memo[2][k][inv]
+        memo = self.__dict__.setdefault("_locate_memo", SubsetMemo(self.LOCATE_MEMO_BYTES))
+        hit = memo.get(uniq)  # a subset of the last ids located (a query's later stages): no index reads
+        if hit is not None:
+            return hit[0][inv], hit[1][inv]
         owner, row = self._index_column("owner", uniq), self._index_column("row", uniq)
         if np.any(owner < 0) or np.any(row < 0):
             raise QGInputError(f"{self.url}/index", "owner/row index is damaged")
         owner, row = owner.astype(np.int32), row.astype(np.int32)
-        if len(uniq) * 16 <= self.LOCATE_MEMO_BYTES:
-            self.__dict__["_locate_memo"] = (uniq, owner, row)
+        memo.put(uniq, owner, row)
         return owner[inv], row[inv]
 
     LOCATE_MEMO_BYTES = 64 << 20  # the last located id set (ids int64, owner and row int32)

@@ -30,3 +30,30 @@ class ByteLRU:
             _, old = self._items.popitem(last=False)
             self.bytes -= old.nbytes
         return arr
+
+
+class SubsetMemo:
+    """The arrays computed for the last set of ids, answering later lookups of any subset of those ids:
+    a query looks up all its candidates first (fusion), then subsets of them (clustering, completion,
+    outputs).
+
+        memo.put(uniq, a, b)        # uniq sorted unique ids; a, b: one row per id
+        memo.get(ids)               # (a[k], b[k]) for ids (any order, repeats) all in uniq, else None
+    """
+
+    def __init__(self, budget_bytes: int):
+        self.budget = int(budget_bytes)
+        self._ids: np.ndarray | None = None
+        self._arrays: tuple[np.ndarray, ...] = ()
+
+    def put(self, uniq: np.ndarray, *arrays: np.ndarray) -> None:
+        if 0 < len(uniq) and uniq.nbytes + sum(a.nbytes for a in arrays) <= self.budget:
+            self._ids, self._arrays = uniq, arrays
+
+    def get(self, ids: np.ndarray) -> tuple[np.ndarray, ...] | None:
+        if self._ids is None or len(ids) == 0:
+            return None
+        k = np.minimum(np.searchsorted(self._ids, ids), len(self._ids) - 1)
+        if not np.array_equal(self._ids[k], ids):
+            return None
+        return tuple(a[k] for a in self._arrays)
