@@ -11,7 +11,7 @@ EXTRAS ?= test,torch,segment,store,ray
 DEMO_DIR ?= out/demo
 DEMO_GAUSSIANS ?= 300000
 
-.PHONY: demo test venv bench clean
+.PHONY: demo test venv bytecode bench clean
 
 venv: $(VENV)/.installed
 
@@ -22,10 +22,15 @@ $(VENV)/.installed: pyproject.toml Makefile
 	$(PY) -m pip install -q -e ".[$(EXTRAS)]"
 	touch $@
 
-test: venv
+# byte-compile the package as a regular install would (an editable install leaves that to the first import,
+# which a PYTHONDONTWRITEBYTECODE environment never does: every `qg` run would recompile ~60 modules)
+bytecode: venv
+	$(PY) -m compileall -q qg_dist jobs >/dev/null
+
+test: venv bytecode
 	$(PY) -m pytest -q
 
-demo: venv
+demo: venv bytecode
 	$(VENV)/bin/qg demo --out $(DEMO_DIR) --gaussians $(DEMO_GAUSSIANS)
 
 bench: venv

@@ -174,6 +174,8 @@ def speed(args) -> None:
     qfile.write_text("\n".join(queries) + "\n")
     qg = [str(ROOT / ".venv" / "bin" / "qg")] if (ROOT / ".venv" / "bin" / "qg").exists() else [sys.executable, "-m", "qg_dist.cli.main"]
     common = ["--views", "24", "--out"]
+    # the package's bytecode, as any install has it (this machine sets PYTHONDONTWRITEBYTECODE)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "qg_dist")], check=True, stdout=subprocess.DEVNULL)
     _timed(qg + ["query", str(data / "scene.ply"), queries[0]] + common + [str(data / "warmup")])  # numba cache
     colds = [_timed(qg + ["query", str(data / "scene.ply"), q] + common + [str(data / f"cold{k}")]) for k, q in enumerate(queries[:5])]
     batch = _timed(qg + ["batch", str(data / "scene.ply"), "--queries", str(qfile)] + common + [str(data / "batch")])

@@ -10,9 +10,9 @@ the child loads the scene, prepares it (:func:`qg_dist.render.cpu.prepare`, repo
 to warm up (numba compiles or loads its cache), then times ``--repeats`` renders and reports the median.
 
 Throughput, per view:
-- *evals/s*: splat-pixel evaluations the blend loop actually performs (pixels of a splat's rect in a
-  tile, per row within its alpha >= 1/255 ellipse when the rect is 8+ px wide, not yet saturated), per
-  second of the blend stage;
+- *evals/s*: splat-pixel candidates of the blend loop (pixels of a splat's rect in a tile, on the rows
+  that meet its alpha >= 1/255 ellipse; since 2026-12-15 each such row is one 16-lane vector loop, and
+  before that date saturated pixels were not counted), per second of the blend stage;
 - *blends/s*: Gaussian-pixel pairs actually blended (the sum over pixels of the number of Gaussians with
   w > 0), per second of the whole view;
 - *N*px/s*: Gaussians times pixels per second of the whole view (the work of a rasterizer that neither

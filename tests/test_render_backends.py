@@ -126,6 +126,22 @@ def test_random_scene_matches_reference(backend, seed, n, width, height, degree,
     assert_matches_reference(scene, cam, out, ref, ids)
 
 
+@pytest.mark.parametrize("backend", FAST)
+@pytest.mark.parametrize("nf", [1, 2, 24])
+def test_feature_channel_counts_match_reference(backend, nf):
+    """One channel (a single query's label render) and many (a batch's) take different loops in the cpu
+    blend; both must blend exactly like the reference, saturated pixels included."""
+    rng = np.random.default_rng(11 + nf)
+    cam = random_camera(rng, 48, 40, principal=True)
+    scene = random_scene(rng, 1200, cam, 2)
+    feats = (rng.uniform(size=(1200, nf)) < 0.3).astype(np.float32)
+    ref = reference.render_partial_reference(scene, cam, features=feats)
+    assert (ref.transmittance < 1e-3).mean() > 0.05, "scene too thin to exercise early termination"
+    out = run(backend, scene, cam, features=feats)
+    assert out.feature.shape == (40, 48, nf)
+    assert_matches_reference(scene, cam, out, ref)
+
+
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 150), degree=st.integers(0, 3),
        width=st.integers(1, 40), height=st.integers(1, 40), principal=st.booleans())

@@ -17,11 +17,13 @@ Pipeline for one view, every stage a numba kernel parallel over Gaussians or til
 5. ``bin``: prefix sums of those counts, then each depth chunk fills its own slots walking its splats
    front to back: every tile list is in depth order with no per-pair sort.
 6. ``blend``: tiles in parallel (largest lists first, round robin over chunks); per tile the splats are
-   walked front to back, each only over the pixels of its rect inside the tile and, per row, inside its
-   ellipse; the tile stops once all its pixels are done.
+   walked front to back, each over the rows of its rect that meet its ellipse; a row is one branch-free
+   16-lane loop (``_row16``: pixels outside the rect, outside the ellipse or already done are masked, not
+   branched on), which LLVM vectorises: ~30% faster than a scalar loop over the row's exact span. The tile
+   stops once all its pixels are done.
 
 Memory: O(N) per-Gaussian arrays, O(pairs) int32 tile lists and the output images; per thread one tile of
-state. Never N x pixels. Precision: geometry, sort keys and conics float64, the rest of a splat record
+state (a flat float64 array, ``(10 + F) x 256``). Never N x pixels. Precision: geometry, sort keys and conics float64, the rest of a splat record
 float32 (its centre relative to its rect corner), per-pixel arithmetic float64.
 """
 
@@ -461,11 +463,71 @@ def _exp_neg(x):
     registers): x = r - m ln2 / 8 with |r| <= ln2 / 16, a degree-4 polynomial times a table of 2^(-m/8)."""
     m = int(-x * (8.0 / _LN2) + 0.5)
     r = x + m * (_LN2 / 8.0)
-    return (1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0))))) * _POW2_EIGHTHS[m]
+    return (1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0))))) * _POW2_EIGHTHS[m & 511]
 
 
 _BLEND_CHUNKS = 64  # tile groups handed to the threads
 _BATCH = 128  # records copied to a local buffer at a time (independent loads overlap; the blend then hits L1)
+
+
+_NPX = TILE * TILE
+# per-tile pixel state, one flat float64 array S[slot * 256 + p] per thread: one base pointer and constant
+# slot offsets, so the 16-lane row loops below vectorise with no alias checks
+_S_T, _S_R, _S_G, _S_B, _S_D, _S_MW, _S_MI, _S_DONE, _S_W, _S_IN = range(10)
+_S_NSLOT = 10
+# slots _S_W and _S_IN hold 16 values for the current row: each pixel's weight, and whether the row's splat
+# may contribute there (1 but where a clipped splat's depth point leaves its cell)
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _row16(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kkf):
+    """Splat over the 16 pixels of tile row ``ly``: those in [lx0, lx1] whose slot _S_IN is non-zero take
+    part. Branch free so that the lanes vectorise; the weights land in slot _S_W. Returns (blends, pixels
+    ended)."""
+    row = (ly & (TILE - 1)) * TILE  # provably in [0, 240]: no negative-index wraparound, consecutive lanes
+    nb = 0
+    ns = 0
+    for lx in range(TILE):
+        p = row + lx
+        dx = lx + offx
+        power = -0.5 * ca * dx * dx + hyy - hxy * dx
+        alpha = min(ALPHA_MAX, op * _exp_neg(min(0.0, max(power, pmin))))
+        tp = S[_S_T * _NPX + p]
+        dn = S[_S_DONE * _NPX + p]
+        ok = ((S[_S_IN * _NPX + lx] != 0.0) & (lx >= lx0) & (lx <= lx1) & (dn == 0.0) & (power <= 0.0)
+              & (power >= pmin) & (alpha >= ALPHA_MIN))
+        test_t = tp * (1.0 - alpha)
+        stop = ok & (test_t < T_MIN)
+        bl = ok & (test_t >= T_MIN)
+        w = alpha * tp if bl else 0.0
+        S[_S_T * _NPX + p] = test_t if bl else tp
+        S[_S_DONE * _NPX + p] = 1.0 if stop else dn
+        S[_S_R * _NPX + p] += w * cr
+        S[_S_G * _NPX + p] += w * cg
+        S[_S_B * _NPX + p] += w * cbl
+        S[_S_D * _NPX + p] += w * z
+        mw = S[_S_MW * _NPX + p]
+        better = w > mw
+        S[_S_MW * _NPX + p] = w if better else mw
+        mi = S[_S_MI * _NPX + p]  # loaded unconditionally: a load under a branch would stop the vectorising
+        S[_S_MI * _NPX + p] = kkf if better else mi
+        S[_S_W * _NPX + lx] = w
+        nb += 1 if bl else 0
+        ns += 1 if stop else 0
+    return nb, ns
+
+
+@njit(cache=True, error_model="numpy")
+def _clip_row(S, zc, gi0, gj, geo, lo, hi):
+    """Slot _S_IN of a clipped splat's row: 1 where its depth point on the pixel's ray lies in [lo, hi)
+    (gi0, gj: the image coordinates of the row's first pixel)."""
+    for lx in range(TILE):
+        gi = gi0 + lx
+        inside = True
+        for c3 in range(3):
+            xc = zc * (geo[2, c3] + gi * geo[0, c3] + gj * geo[1, c3]) + geo[3, c3]
+            inside = inside & (xc >= lo[c3]) & (xc < hi[c3])
+        S[_S_IN * _NPX + lx] = 1.0 if inside else 0.0
 
 
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
@@ -479,12 +541,9 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
     any_clip = clipf.shape[0] > 0
     want_w = pair_w.shape[0] > 0
     nf = feat.shape[1]
-    npx = TILE * TILE
     for c in prange(nch):  # chunk c takes tiles c, c + nch, ... of the largest-first order
-        # one tile of pixel state in one array (T, r, g, b, depth, max w, max id, done): one base pointer
-        # instead of seven keeps the pixel loop's values in registers (~8% faster than separate arrays)
-        st = np.empty((npx, 8))
-        fe = np.empty((npx, nf))
+        S = np.empty(_S_NSLOT * _NPX)
+        fe = np.empty((_NPX, nf))  # the tile's feature sums, pixel-major: one splat's channels are contiguous
         fbuf = np.empty(max(nf, 1))
         buf = np.empty((_BATCH, _NREC), np.float32)
         buf64 = buf.view(np.float64)
@@ -496,17 +555,19 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
             by = ty * TILE
             tw = min(TILE, W - bx)
             th = min(TILE, H - by)
-            for p in range(npx):
-                st[p, 0] = 1.0
-                st[p, 1] = 0.0
-                st[p, 2] = 0.0
-                st[p, 3] = 0.0
-                st[p, 4] = 0.0
-                st[p, 5] = 0.0
-                st[p, 6] = -1.0
-                st[p, 7] = 0.0
-                for f in range(nf):
-                    fe[p, f] = 0.0
+            for p in range(_NPX):
+                S[_S_T * _NPX + p] = 1.0
+                S[_S_MI * _NPX + p] = -1.0
+            for p in range(_NPX):
+                S[_S_R * _NPX + p] = 0.0
+                S[_S_G * _NPX + p] = 0.0
+                S[_S_B * _NPX + p] = 0.0
+                S[_S_D * _NPX + p] = 0.0
+                S[_S_MW * _NPX + p] = 0.0
+                S[_S_DONE * _NPX + p] = 0.0
+            for lx in range(TILE):
+                S[_S_IN * _NPX + lx] = 1.0
+            fe[:] = 0.0
             n_live = tw * th
             n_eval = 0
             n_blend = 0
@@ -533,7 +594,6 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                     ca = buf64[b, _CA]
                     cb = buf64[b, _CB]
                     cc = buf64[b, _CC]
-                    ica = buf64[b, _ICA]
                     op = np.float64(buf[b, _OP])
                     pmin = np.float64(buf[b, _PMIN])
                     cr = np.float64(buf[b, _CR])
@@ -553,62 +613,34 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                     wsum = 0.0
                     for ly in range(ly0, ly1 + 1):
                         dy = ly + offy
-                        # this row's span of the ellipse Q <= kq (where power >= pmin can hold)
-                        disc = dsc0 * dy * dy + ca * kq
-                        if disc < 0.0:
+                        if dsc0 * dy * dy + ca * kq < 0.0:  # the row misses the ellipse where power >= pmin
                             continue
-                        if lx1 - lx0 < 8:  # narrow: cheaper to test every pixel than to find the span
-                            xa = lx0
-                            xb = lx1
-                        else:
-                            sq = math.sqrt(disc)
-                            xa = max(lx0, int(math.ceil((-cb * dy - sq) * ica - offx)))
-                            xb = min(lx1, int(math.floor((-cb * dy + sq) * ica - offx)))
                         hyy = -0.5 * cc * dy * dy
                         hxy = cb * dy
-                        row = ly * TILE
-                        for lx in range(xa, xb + 1):
-                            p = row + lx
-                            if st[p, 7] != 0.0:
-                                continue
-                            dx = lx + offx
-                            n_eval += 1
-                            power = -0.5 * ca * dx * dx + hyy - hxy * dx
-                            if power > 0.0 or power < pmin:
-                                continue
-                            if clipped:
-                                gi = np.float64(bx + lx)
-                                gj = np.float64(by + ly)
-                                inside = True
-                                for c3 in range(3):
-                                    xc = zc * (geo[2, c3] + gi * geo[0, c3] + gj * geo[1, c3]) + geo[3, c3]
-                                    if not (xc >= lo[c3] and xc < hi[c3]):
-                                        inside = False
-                                if not inside:
-                                    continue
-                            alpha = min(ALPHA_MAX, op * _exp_neg(power))
-                            if alpha < ALPHA_MIN:
-                                continue
-                            tp = st[p, 0]
-                            test_t = tp * (1.0 - alpha)
-                            if test_t < T_MIN:
-                                st[p, 7] = 1.0
-                                n_live -= 1
-                                continue
-                            w = alpha * tp
-                            n_blend += 1
-                            wsum += w
-                            st[p, 1] += w * cr
-                            st[p, 2] += w * cg
-                            st[p, 3] += w * cbl
-                            st[p, 4] += w * z
-                            if nf > 0:
-                                for f in range(nf):
-                                    fe[p, f] += w * fbuf[f]
-                            if w > st[p, 5]:
-                                st[p, 5] = w
-                                st[p, 6] = kkf
-                            st[p, 0] = test_t
+                        row = (ly & (TILE - 1)) * TILE  # non-negative for numba: the loops below vectorise
+                        n_eval += lx1 - lx0 + 1
+                        if clipped:
+                            _clip_row(S, zc, np.float64(bx), np.float64(by + ly), geo, lo, hi)
+                        nb_row, ns_row = _row16(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kkf)
+                        if clipped:
+                            for lx in range(TILE):
+                                S[_S_IN * _NPX + lx] = 1.0
+                        n_blend += nb_row
+                        n_live -= ns_row
+                        if nb_row > 0:
+                            if want_w:
+                                for lx in range(lx0, lx1 + 1):
+                                    wsum += S[_S_W * _NPX + lx]
+                            if nf == 1:  # one channel (a single query's labels): a lane loop, w = 0 adds 0
+                                fv = fbuf[0]
+                                for lx in range(lx0, lx1 + 1):
+                                    fe[row + lx, 0] += S[_S_W * _NPX + lx] * fv
+                            elif nf > 1:
+                                for lx in range(lx0, lx1 + 1):
+                                    w = S[_S_W * _NPX + lx]
+                                    if w > 0.0:
+                                        for f in range(nf):
+                                            fe[row + lx, f] += w * fbuf[f]
                     if want_w:
                         pair_w[g] = wsum
             stats[tile, 0] = n_eval
@@ -618,13 +650,13 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                     p = ly * TILE + lx
                     yy = by + ly
                     xx = bx + lx
-                    out_T[yy, xx] = st[p, 0]
-                    out_color[yy, xx, 0] = st[p, 1]
-                    out_color[yy, xx, 1] = st[p, 2]
-                    out_color[yy, xx, 2] = st[p, 3]
-                    out_depth[yy, xx] = st[p, 4]
-                    out_mw[yy, xx] = st[p, 5]
-                    mip = int(st[p, 6])
+                    out_T[yy, xx] = S[_S_T * _NPX + p]
+                    out_color[yy, xx, 0] = S[_S_R * _NPX + p]
+                    out_color[yy, xx, 1] = S[_S_G * _NPX + p]
+                    out_color[yy, xx, 2] = S[_S_B * _NPX + p]
+                    out_depth[yy, xx] = S[_S_D * _NPX + p]
+                    out_mw[yy, xx] = S[_S_MW * _NPX + p]
+                    mip = int(S[_S_MI * _NPX + p])
                     out_mi[yy, xx] = ids_sorted[mip] if mip >= 0 else -1
                     for f in range(nf):
                         out_feat[yy, xx, f] = fe[p, f]

@@ -34,9 +34,14 @@ class RenderResult:
 
     @staticmethod
     def from_partial(p: RenderPartial, background=(0.0, 0.0, 0.0)) -> "RenderResult":
-        alpha = (1.0 - p.transmittance).astype(np.float32)
+        """Finish a partial over ``background``. With a black background the colour array is the partial's
+        own (no copy: the partial is consumed); each other output is one float32 pass over the image."""
+        alpha = np.subtract(np.float32(1.0), p.transmittance, dtype=np.float32)
         bg = np.asarray(background, np.float32)
-        rgb = p.color + p.transmittance[..., None] * bg
-        with np.errstate(divide="ignore", invalid="ignore"):
-            depth = np.where(alpha > 0, p.depth / np.maximum(alpha, 1e-12), 0.0).astype(np.float32)
-        return RenderResult(rgb.astype(np.float32), alpha, depth, p.max_id, p.max_weight, p.feature)
+        if bg.any():
+            rgb = p.color + p.transmittance[..., None].astype(np.float32) * bg
+        else:
+            rgb = p.color
+        depth = np.zeros_like(alpha)
+        np.divide(p.depth, alpha, out=depth, where=alpha > 0, dtype=np.float32)
+        return RenderResult(rgb.astype(np.float32, copy=False), alpha, depth, p.max_id, p.max_weight, p.feature)
