@@ -553,6 +553,7 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
         S = np.empty(_S_NSLOT * _NPX)
         fe = np.empty((_NPX, nf))  # the tile's feature sums, pixel-major: one splat's channels are contiguous
         fbuf = np.empty(max(nf, 1))
+        fnz = np.empty(max(nf, 1), np.int64)  # the splat's non-zero channels
         buf = np.empty((_BATCH, _NREC), np.float32)
         buf64 = buf.view(np.float64)
         for q in range(c, ntiles, nch):
@@ -616,8 +617,12 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                     dsc0 = cb * cb - ca * cc
                     kk = tile_list[g]
                     kkf = np.float64(kk)
+                    nnz = 0
                     for f in range(nf):
                         fbuf[f] = feat[kk, f]
+                        if fbuf[f] != 0.0:
+                            fnz[nnz] = f
+                            nnz += 1
                     clipped = any_clip and clipf[kk] != 0
                     zc = z64[kk] if clipped else 0.0
                     wsum = 0.0
@@ -646,11 +651,12 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                             if want_w:
                                 for lx in range(lx0, lx1 + 1):
                                     wsum += S[_S_W * _NPX + lx]
-                            if nf > 1:
+                            if nf > 1 and nnz > 0:  # only its non-zero channels: label sets are sparse
                                 for lx in range(lx0, lx1 + 1):
                                     w = S[_S_W * _NPX + lx]
                                     if w > 0.0:
-                                        for f in range(nf):
+                                        for i in range(nnz):
+                                            f = fnz[i]
                                             fe[row + lx, f] += w * fbuf[f]
                     if want_w:
                         pair_w[g] = wsum
