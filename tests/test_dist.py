@@ -21,7 +21,7 @@ SMALL = ActorBudget(num_cpus=0.25, compositor_cpus=0.25)  # several actors and c
 
 @pytest.fixture(scope="module")
 def cluster():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)  # never a running cluster
     yield
     ray.shutdown()
 
