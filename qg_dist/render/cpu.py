@@ -18,12 +18,12 @@ Pipeline for one view, every stage a numba kernel parallel over Gaussians or til
    front to back: every tile list is in depth order with no per-pair sort.
 6. ``blend``: tiles in parallel (largest lists first, round robin over chunks); per tile the splats are
    walked front to back, each over the rows of its rect that meet its ellipse; a row is one branch-free
-   loop over 4, 8 or 16 lanes (``_row16``: pixels outside the rect, outside the ellipse or already done
+   loop over 4, 8 or 16 lanes (``_blend_row``: pixels outside the rect, outside the ellipse or already done
    are masked, not branched on), which LLVM vectorises: ~40% less blend time than a scalar loop over the
    row's exact span. The tile stops once all its pixels are done.
 
 Memory: O(N) per-Gaussian arrays, O(pairs) int32 tile lists and the output images; per thread one tile of
-state (a flat float64 array, ``(10 + F) x 256``). Never N x pixels. Precision: geometry, sort keys and conics float64, the rest of a splat record
+state (a flat float64 array of 11 x 256 slots, plus 256 x F feature sums when F > 1). Never N x pixels. Precision: geometry, sort keys and conics float64, the rest of a splat record
 float32 (its centre relative to its rect corner), per-pixel arithmetic float64.
 """
 
@@ -44,9 +44,9 @@ from qg_dist.scene.model import GaussianScene
 
 TILE = 16
 _NREC = 20  # float32 slots per splat record (80 bytes)
-# record slots: the conic (and 1 / its xx term) as float64 (the quadratic form cancels badly in float32 for
-# long thin splats), read through a float64 view of the record; the rest float32
-_CA, _CB, _CC, _ICA = 0, 1, 2, 3  # float64 view slots (float32 slots 0-7)
+# record slots: the conic as float64 (the quadratic form cancels badly in float32 for long thin splats),
+# read through a float64 view of the record; the rest float32
+_CA, _CB, _CC = 0, 1, 2  # float64 view slots (float32 slots 0-7; view slot 3 unused)
 _X0, _X1, _Y0, _Y1, _UO, _VO, _OP, _PMIN, _CR, _CG, _CBL, _Z = range(8, 20)
 _PMIN_MARGIN = 1e-4  # the stored log-threshold is this much more permissive than the exact one
 _C2_0, _C2_1, _C2_2, _C2_3, _C2_4 = SH_C2
@@ -310,7 +310,6 @@ def _splat(j, i, pos, cov, opac, pmins, sh, degree, cam, rec, rec64):
     rec64[j, _CA] = ia
     rec64[j, _CB] = ib
     rec64[j, _CC] = ic
-    rec64[j, _ICA] = 1.0 / ia
     rec[j, _OP] = o
     rec[j, _PMIN] = pmin
     rec[j, _Z] = z
@@ -472,7 +471,7 @@ _BATCH = 128  # records copied to a local buffer at a time (independent loads ov
 
 _NPX = TILE * TILE
 # per-tile pixel state, one flat float64 array S[slot * 256 + p] per thread: one base pointer and constant
-# slot offsets, so the 16-lane row loops below vectorise with no alias checks
+# slot offsets, so the row loops below vectorise with no alias checks
 _S_T, _S_R, _S_G, _S_B, _S_D, _S_MW, _S_MI, _S_DONE, _S_W, _S_IN, _S_F0 = range(11)
 _S_NSLOT = 11  # _S_F0: the feature sums when there is exactly one channel (else a pixel-major array)
 # slots _S_W and _S_IN hold 16 values for the current row: each pixel's weight, and whether the row's splat
@@ -480,7 +479,7 @@ _S_NSLOT = 11  # _S_F0: the feature sums when there is exactly one channel (else
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _row16(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kkf, f0):
+def _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kkf, f0):
     """Splat over tile row ``ly``: the pixels in [lx0, lx1] whose slot _S_IN is non-zero take part. One
     branch-free loop over a window of 4, 8 or 16 lanes covering [lx0, lx1] (a third of the rows span <= 8
     pixels: 20% less blend time than always 16), which LLVM vectorises. The weights land in slot _S_W (over
@@ -637,10 +636,10 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                         if clipped:
                             _clip_row(S, zc, np.float64(bx), np.float64(by + ly), geo, lo, hi)
                         if nf == 1:  # a single query's label channel rides in the vector loop
-                            nb_row, ns_row = _row16(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z,
+                            nb_row, ns_row = _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z,
                                                     kkf, fbuf[0])
                         else:
-                            nb_row, ns_row = _row16(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z,
+                            nb_row, ns_row = _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z,
                                                     kkf, None)
                         if clipped:
                             for lx in range(TILE):
