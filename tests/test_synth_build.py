@@ -11,6 +11,7 @@ from plyfile import PlyData
 from qg_dist.cameras.inria_json import read_cameras_json
 from qg_dist.scene.ply_write import inria_property_names
 from qg_dist.synth import build
+from qg_dist.synth.camera_plan import scenery
 from qg_dist.synth.build import generate_scene, make_plan, synth_scene
 from qg_dist.synth.city import grid_for
 from qg_dist.synth.visibility import visibility_matrix
@@ -67,7 +68,7 @@ def test_cameras_json_readable_and_every_instance_visible(city):
     assert len(cams) == len(plan.cameras) >= 40
     assert [c.name for c in cams] == [c.name for c in plan.cameras]
     assert all((c.width, c.height) == (960, 540) for c in cams)
-    vis = visibility_matrix(cams, build._scenery(plan.layout))
+    vis = visibility_matrix(cams, scenery(plan.layout))
     assert np.array_equal(vis, plan.visibility)
     views = vis.sum(axis=0)
     assert views.min() >= 3, views

@@ -8,13 +8,15 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from qg_dist.cameras.inria_json import read_cameras_json
-from qg_dist.synth import build
+from qg_dist.synth.camera_plan import interleave_order, scenery
 from qg_dist.synth.build import make_plan, synth_scene
 from qg_dist.synth.visibility import visibility_matrix
 
-STEP = {"city": 2.0, "indoor": 0.5}  # metres: a held-out view's distance to its nearest query view
+STEP = {"city": 2.0, "indoor": 0.5, "street": 1.5}  # metres: a held-out view's distance to its nearest query view
 TURN = 6.0  # degrees
 
 
@@ -25,7 +27,7 @@ def _angle(a, b) -> float:
 
 def check_coverage(plan, cams=None):
     cams = plan.cameras if cams is None else cams
-    vis = visibility_matrix(cams, build._scenery(plan.layout))
+    vis = visibility_matrix(cams, scenery(plan.layout))
     assert np.array_equal(vis, plan.visibility)
     C, I = vis.shape
     held = np.arange(C) % 8 == 0
@@ -51,7 +53,8 @@ def check_coverage(plan, cams=None):
 
 @pytest.mark.parametrize("kind,n,seed,k", [("city", 10_000, 0, None), ("city", 30_011, 7, 40),
                                            ("city", 1_000_000, 0, None), ("city", 50_000, 3, 12),
-                                           ("indoor", 20_000, 0, None), ("indoor", 5_000, 1, 16)])
+                                           ("indoor", 20_000, 0, None), ("indoor", 5_000, 1, 16),
+                                           ("street", 60_000, 0, None), ("street", 20_000, 9, 24)])
 def test_every_instance_has_heldout_and_query_views(kind, n, seed, k):
     plan = make_plan(kind, n, seed, n_cameras=k)
     check_coverage(plan)
@@ -80,3 +83,22 @@ def test_plan_is_deterministic():
     assert [c.name for c in a.cameras] == [c.name for c in b.cameras]
     assert all(np.array_equal(x.R, y.R) and np.array_equal(x.t, y.t) for x, y in zip(a.cameras, b.cameras))
     assert a.instances_json() == b.instances_json()
+
+
+@given(st.integers(1, 60), st.data())
+@settings(max_examples=200, deadline=None)
+def test_interleave_order_places_every_view_once(n_query, data):
+    """Held-out view m at position 8m whenever ceil(Q / 7) <= H <= Q // 7 + 1, its source right after it
+    unless placed earlier; every query view exactly once."""
+    H = data.draw(st.integers(-(-n_query // 7), n_query // 7 + 1))
+    sources = sorted(data.draw(st.lists(st.integers(0, n_query - 1), min_size=H, max_size=H)))
+    order = interleave_order(sources, n_query)
+    assert sorted(j for k, j in order if k == "q") == list(range(n_query))
+    assert [j for k, j in order if k == "h"] == list(range(H))
+    assert [p for p, (k, _) in enumerate(order) if k == "h"] == [8 * m for m in range(H)]
+    seen = set()
+    for p, (k, j) in enumerate(order):
+        if k == "h" and sources[j] not in seen:
+            assert order[p + 1] == ("q", sources[j])
+        elif k == "q":
+            seen.add(j)

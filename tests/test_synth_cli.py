@@ -55,3 +55,20 @@ def test_cli_out_must_be_a_folder(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")
     assert _main(["synth", "city", "--gaussians", "1e4", "--out", str(f)]) == 2
+
+
+def test_cli_street(tmp_path, capsys):
+    out = tmp_path / "st"
+    rc = _main(["synth", "street", "-n", "5e3", "--seed", "1", "--out", str(out), "--width", "320", "--height", "240"])
+    assert rc == 0
+    cams = json.loads((out / "cameras.json").read_text())
+    assert (cams[0]["width"], cams[0]["height"]) == (320, 240)
+    doc = json.loads((out / "instances.json").read_text())
+    assert {"car", "street lamp", "building"} <= {e["category"] for e in doc["instances"]}
+    assert "5000 Gaussians" in capsys.readouterr().out
+
+
+def test_cli_kinds_are_the_generators():
+    from qg_dist.synth.build import KINDS
+
+    assert synth_cli.KINDS == KINDS

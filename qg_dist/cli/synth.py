@@ -1,4 +1,4 @@
-"""``qg synth city|indoor``: write a labelled synthetic 3DGS scene (scene.ply, labels.npy, instances.json,
+"""``qg synth city|indoor|street``: write a labelled synthetic 3DGS scene (scene.ply, labels.npy, instances.json,
 cameras.json) into a folder."""
 
 from __future__ import annotations
@@ -8,6 +8,8 @@ import os
 import time
 
 from qg_dist.errors import QGInputError
+
+KINDS = ("city", "indoor", "street")  # qg_dist.synth.build.KINDS (not imported here: keeps `qg --help` fast)
 
 
 def _count(text: str) -> int:
@@ -23,23 +25,27 @@ def _count(text: str) -> int:
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
-        "synth", help="write a labelled synthetic scene (city or indoor)",
+        "synth", help="write a labelled synthetic scene (city, indoor or street)",
         description="Write a labelled synthetic 3DGS scene: DIR/scene.ply (Inria PLY, exactly N Gaussians in "
                     "shuffled order), DIR/labels.npy (int32 instance id per Gaussian, -1 background), "
                     "DIR/instances.json and DIR/cameras.json (Inria). Same arguments, same bytes.")
-    p.add_argument("kind", choices=["city", "indoor"], help="city: street grid growing with N; indoor: room with a "
-                                                          "table of small objects")
+    p.add_argument("kind", choices=list(KINDS),
+                   help="city: street grid growing with N; indoor: room with a table of small objects; street: one "
+                        "street and a crossing avenue, the same at every N (sparse at small N: at 60k a car gets "
+                        "~200 Gaussians, a street lamp ~70)")
     p.add_argument("--gaussians", "-n", type=_count, required=True, metavar="N",
                    help="number of Gaussians (1e3 .. 2^31-1; e.g. 1e6)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; files in it are replaced)")
     p.add_argument("--sh-degree", type=int, default=0, choices=range(4), metavar="D", help="SH degree 0..3 "
                                                                                          "(default 0)")
-    p.add_argument("--width", type=int, default=None, help="image width (default 960 city, 800 indoor)")
-    p.add_argument("--height", type=int, default=None, help="image height (default 540 city, 600 indoor)")
+    p.add_argument("--width", type=int, default=None, help="image width (default 960 city, 800 indoor, 640 street)")
+    p.add_argument("--height", type=int, default=None, help="image height (default 540 city, 600 indoor, "
+                                                            "480 street)")
     p.add_argument("--cameras", type=int, default=None, metavar="K",
-                   help="about how many views (default: 16 + 12 per city block, 48 indoor); a few more are "
-                        "added where an instance would be seen by fewer than 3 query views")
+                   help="about how many views (default: 16 + 12 per city block, 48 indoor, 72 street); more are "
+                        "added where an instance would be seen by fewer than 3 query views or lack a held-out "
+                        "view")
     p.add_argument("--bucket-mb", type=float, default=128.0,
                    help="memory for one shuffle bucket in MiB (bounds peak memory; default 128)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar or summary")

@@ -17,7 +17,7 @@ import numpy as np
 from qg_dist.cameras.generate import aerial_grid_cameras, street_cameras
 from qg_dist.cameras.model import Camera
 from qg_dist.synth import objects as ob
-from qg_dist.synth.layout import InstanceSpec, Layout, join, ordinal, r1
+from qg_dist.synth.layout import InstanceSpec, Layout, Regime, join, ordinal, r1
 from qg_dist.synth.nuisances import add_nuisances
 from qg_dist.synth.palette import (BENCH_COLORS, BUILDING_COLORS, CAR_COLORS, COLORS, KIOSK_COLORS, LAMP_COLORS,
                                    TOWER_COLORS, avenue_name)
@@ -297,6 +297,13 @@ class _City:
                             yaw=yaw)
 
     def roads(self):
+        """Vehicles on every road segment, then traffic lights at the intersections."""
+        self.road_traffic()
+        self.traffic_lights()
+
+    def road_traffic(self):
+        """Per road segment 0 or 1 car (p = 3/5), a bus on the middle segment (and on 4% of the others);
+        vehicles in one lane keep 14 m apart (right-hand traffic)."""
         rng, P = self.rng, PITCH
         segs = []  # (street?, index, along-range start, fixed coordinate, name, cross names)
         for j in range(self.ny + 1):
@@ -339,7 +346,10 @@ class _City:
                               occluder=True)
                 else:
                     self.place_car(x, y, yaw, where)
-        # traffic lights at intersections
+
+    def traffic_lights(self):
+        """At a third of the intersections, on one corner, facing the intersection."""
+        rng, P = self.rng, PITCH
         for i in range(self.nx + 1):
             for j in range(self.ny + 1):
                 if rng.random() < 0.33:
@@ -476,3 +486,11 @@ def city_camera_pool(L: Layout, width: int, height: int) -> list[Camera]:
                                        fov_x_deg=70.0))
             k += 1
     return cams
+
+
+def city_cameras(L: Layout) -> int:
+    """Default view count: 16 + 12 per block."""
+    return 16 + 12 * L.meta["nx"] * L.meta["ny"]
+
+
+REGIME = Regime(layout=city_layout, camera_pool=city_camera_pool, size=(960, 540), cameras=city_cameras)

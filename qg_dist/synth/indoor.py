@@ -16,7 +16,7 @@ import numpy as np
 from qg_dist.cameras.generate import orbit_cameras
 from qg_dist.cameras.model import Camera
 from qg_dist.synth import objects as ob
-from qg_dist.synth.layout import InstanceSpec, Layout, join, r1
+from qg_dist.synth.layout import InstanceSpec, Layout, Regime, join, r1
 from qg_dist.synth.nuisances import add_nuisances
 from qg_dist.synth.objects import M, lbox
 from qg_dist.synth.palette import TOY_COLORS
@@ -258,6 +258,18 @@ class _Room:
                           rect((X - 0.01, 0, 0), (0, Y, 0), (0, 0, 0.1), base)])
 
     def furniture(self):
+        """Table, rug, chairs, bookshelf with books, sofa, potted plant and floor lamp (in this order: the
+        random stream is drawn in it)."""
+        self.table()
+        self.rug()
+        self.chairs()
+        self.bookshelf()
+        self.sofa()
+        self.plant()
+        self.floor_lamp()
+
+    def table(self):
+        """The table in the middle of the room (its top occludes)."""
         rng = self.rng
         tx, ty = TABLE_C
         sx, sy = TABLE_SIZE
@@ -271,12 +283,21 @@ class _Room:
         lab = self.inst("table", {"color": wood_name}, [f"{wood_name} table", "table"],
                         ((tx, ty, TABLE_H / 2), (sx, sy, TABLE_H), 0.0), ps)
         self.L.occlude(lab, (tx, ty, TABLE_H - 0.025), (sx, sy, 0.05), 0.0)
-        rug = ["red", "blue", "beige", "green", "grey"][int(rng.integers(5))]
+
+    def rug(self):
+        """Under the table."""
+        tx, ty = TABLE_C
+        rug = ["red", "blue", "beige", "green", "grey"][int(self.rng.integers(5))]
         self.inst("rug", {"color": rug}, [f"{rug} rug"],
                   ((tx, ty, 0.005), (3.0, 2.2, 0.01), 0.0),
                   [rect((tx - 1.5, ty - 1.1, 0.006), (3.0, 0, 0), (0, 2.2, 0),
                         M(rug, density=1.2, noise=0.05, pattern="stripes", pargs=(0.5, (0.9, 0.85, 0.7))))])
-        chair_cols = list(rng.permutation(["red", "blue", "green", "yellow", "white", "black", "orange"]))
+
+    def chairs(self):
+        """One on each long side of the table, facing it."""
+        tx, ty = TABLE_C
+        sx, sy = TABLE_SIZE
+        chair_cols = list(self.rng.permutation(["red", "blue", "green", "yellow", "white", "black", "orange"]))
         for k, (cx, cy, yaw) in enumerate([(tx, ty - sy / 2 - 0.35, math.pi / 2), (tx, ty + sy / 2 + 0.35, -math.pi / 2)]):
             c = str(chair_cols[k])
             m = M(c, density=D_FURN, noise=0.03)
@@ -289,7 +310,10 @@ class _Room:
             lab = self.inst("chair", {"color": c}, [f"{c} chair", f"{c} chair on the {side} side of the table"],
                             ((cx, cy, 0.49), (0.47, 0.47, 0.98), yaw), ps)
             self.L.occlude(lab, (cx, cy, 0.46), (0.45, 0.45, 0.04), yaw)
-        # bookshelf on the west wall, with books
+
+    def bookshelf(self):
+        """On the west wall, with two shelves of books (background)."""
+        rng = self.rng
         shelf = M("brown", density=D_FURN, noise=0.03)
         bx, by = 0.22, 1.2
         ps = lbox(bx, by, 0.0, (0, 0, 0.9), (0.4, 1.2, 1.8), {"+x": M((0.2, 0.14, 0.1), density=D_FURN),
@@ -300,7 +324,6 @@ class _Room:
         lab = self.inst("bookshelf", {"color": "brown"}, ["bookshelf", "brown bookshelf"],
                         ((bx, by, 0.9), (0.4, 1.2, 1.8), 0.0), ps)
         self.L.occlude(lab, (bx - 0.05, by, 0.9), (0.3, 1.2, 1.8), 0.0)
-        k = 0
         for z in (0.64, 1.24):
             y = by - 0.5
             while y < by + 0.5:
@@ -310,9 +333,10 @@ class _Room:
                 self.L.add(None, box((bx + 0.03, y + w / 2, z + h / 2), (0.24, w, h), 0.0, M(c, density=D_FURN * 2),
                                      faces="+x+y-y+z"))
                 y += w + 0.004
-                k += 1
-        # sofa against the east wall
-        sc = ["grey", "navy", "green", "beige", "red"][int(rng.integers(5))]
+
+    def sofa(self):
+        """Against the east wall."""
+        sc = ["grey", "navy", "green", "beige", "red"][int(self.rng.integers(5))]
         m = M(sc, density=D_FURN, noise=0.04, flat=0.15)
         sx0, sy0 = 5.5, 2.5
         ps = lbox(sx0, sy0, math.pi, (0, 0, 0.22), (0.85, 2.0, 0.44), m)
@@ -321,7 +345,9 @@ class _Room:
             ps += lbox(sx0, sy0, math.pi, (0, s * 0.9, 0.55), (0.85, 0.2, 0.25), m, faces="+x-x+y-y+z")
         lab = self.inst("sofa", {"color": sc}, [f"{sc} sofa", "sofa"], ((sx0, sy0, 0.4), (0.85, 2.0, 0.82), math.pi), ps)
         self.L.occlude(lab, (sx0, sy0, 0.3), (0.8, 1.95, 0.6), 0.0)
-        # potted plant (north-east corner) and floor lamp (south-east corner)
+
+    def plant(self):
+        """Potted plant in the north-east corner."""
         pot = M("terracotta", density=D_FURN, noise=0.03)
         leaves = M("green", density=D_FURN * 2, noise=0.08, pattern="foliage", flat=0.3, spread=0.7, alpha=(0.6, 0.98))
         px, py = 5.4, 4.4
@@ -331,7 +357,10 @@ class _Room:
         lab = self.inst("plant", {"pot": "terracotta"}, ["potted plant", "potted plant in the corner"],
                         ((px, py, 0.75), (0.7, 0.7, 1.5), 0.0), ps)
         self.L.add_interior(lab, "ellipsoid", (px, py, 0.95), (0.7, 0.7, 1.1), leaves, 0.5)
-        lc = ["white", "black", "gold", "silver"][int(rng.integers(4))]
+
+    def floor_lamp(self):
+        """In the south-east corner."""
+        lc = ["white", "black", "gold", "silver"][int(self.rng.integers(4))]
         lm = M(lc, density=D_FURN * 2, noise=0.02, shine=0.5)
         lx, ly = 5.4, 0.5
         ps = [frustum((lx, ly, 0), np.eye(3), 0.0, 0.18, 0.02, 0.02, lm), frustum((lx, ly, 0), np.eye(3), 0.18, 0.18, 0, 0.02, lm)]
@@ -427,3 +456,6 @@ def indoor_camera_pool(L: Layout, width: int, height: int) -> list[Camera]:
         cams.append(Camera.look_at(f"room_{k:04d}", (x, y, 1.7), (tx, ty, 0.6), width=width, height=height,
                                    fov_x_deg=70.0))
     return cams
+
+
+REGIME = Regime(layout=indoor_layout, camera_pool=indoor_camera_pool, size=(800, 600), cameras=lambda L: 48)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -16,6 +17,37 @@ from qg_dist.synth.primitives import CLOUD, Material, Patch, cloud, split_patch,
 # no patch strip holds more Gaussians than this: bounds generation memory whatever N is. Fixed (not a
 # tunable) because the random streams are per strip: changing it would change the output.
 MAX_STRIP = 1 << 17
+
+
+# Coarse class of every instance category (``attributes["class"]``), for per-class figures across regimes.
+# "thin": pole-like objects (a few Gaussians across, most of their box empty); "furniture": street and room
+# furniture; "object": small things on a table or on the ground. A potted plant is a small tree (trunk, crown).
+CLASSES = ("building", "vehicle", "tree", "thin", "furniture", "object")
+CLASS_OF = {
+    # city and street
+    "building": "building", "kiosk": "building",
+    "car": "vehicle", "bus": "vehicle",
+    "tree": "tree",
+    "street lamp": "thin", "traffic light": "thin", "pole": "thin", "sign": "thin", "bollard": "thin",
+    "bench": "furniture", "fountain": "furniture",
+    "statue": "object", "fire hydrant": "object",
+    # indoor
+    "table": "furniture", "chair": "furniture", "rug": "furniture", "bookshelf": "furniture", "sofa": "furniture",
+    "plant": "tree", "floor lamp": "thin",
+    "mug": "object", "vase": "object", "bowl": "object", "apple": "object", "fruit": "object", "banana": "object",
+    "book": "object", "toy car": "object", "rubber duck": "object", "teddy bear": "object",
+    "snowman figurine": "object", "toy block": "object", "ball": "object", "bottle": "object", "candle": "object",
+    "teapot": "object", "toy robot": "object", "desk lamp": "object", "cactus": "object",
+}
+
+
+def coarse_class(category: str) -> str:
+    """The coarse class (one of ``CLASSES``) of an instance category; unknown categories are an error, so a
+    new category cannot ship without one."""
+    try:
+        return CLASS_OF[category]
+    except KeyError:
+        raise ValueError(f"no coarse class for category {category!r}: add it to layout.CLASS_OF") from None
 
 
 @dataclass
@@ -44,9 +76,11 @@ class Layout:
     meta: dict = field(default_factory=dict)  # regime-specific data for camera placement
 
     def add(self, inst: InstanceSpec | None, patches: list[Patch]) -> int:
-        """Register an instance (or background when None) with its patches; returns its label."""
+        """Register an instance (or background when None) with its patches; returns its label. The instance's
+        attributes gain "class" (``coarse_class`` of its category) unless they hold one."""
         label = -1
         if inst is not None:
+            inst.attributes.setdefault("class", coarse_class(inst.category))
             label = len(self.instances)
             self.instances.append(inst)
         for p in patches:
@@ -79,6 +113,16 @@ class Layout:
         p.extra["fraction"] = fraction
         p.tag = len(self.patches)
         self.patches.append(p)
+
+
+@dataclass(frozen=True)
+class Regime:
+    """One kind of synthetic scene (``qg synth KIND``): each regime module exposes one as ``REGIME``."""
+
+    layout: Callable[[int, int], Layout]  # (N, seed) -> layout, budgets not yet resolved
+    camera_pool: Callable[[Layout, int, int], list]  # (layout, width, height) -> candidate cameras
+    size: tuple[int, int]  # default image width, height
+    cameras: Callable[[Layout], int]  # default number of views (k of ``plan_cameras``)
 
 
 def allocate(weights: np.ndarray, n: int) -> np.ndarray:
@@ -185,17 +229,9 @@ def r1(x: float) -> float:
     return float(round(float(x), 1))
 
 
-def size_word(value: float, small: float, large: float, words=("small", "", "large")) -> str:
-    if value < small:
-        return words[0]
-    if value > large:
-        return words[2]
-    return words[1]
-
-
 def join(*parts: str) -> str:
     return " ".join(p for p in parts if p)
 
 
-__all__ = ["InstanceSpec", "Layout", "allocate", "finalize", "assign_texts", "MAX_STRIP", "ordinal", "r1",
-           "size_word", "join"]
+__all__ = ["CLASSES", "CLASS_OF", "InstanceSpec", "Layout", "Regime", "allocate", "coarse_class", "finalize",
+           "assign_texts", "MAX_STRIP", "ordinal", "r1", "join"]

@@ -109,17 +109,20 @@ TREE_TYPES = {  # noun, crown colour name, trunk colour
 }
 
 
-def tree(x, y, kind: str, height: float, density: float = 2.5):
-    """Trunk plus crown; returns (patches, box, crown (centre, size)) so the caller can add foliage inside."""
+def tree(x, y, kind: str, height: float, density: float = 2.5, *, trunk_r: float | None = None,
+         trunk_density: float | None = None):
+    """Trunk plus crown; returns (patches, box, crown (centre, size)) so the caller can add foliage inside.
+    ``trunk_r`` (default 0.2 pine, 0.13 birch, 0.25 others) and ``trunk_density`` (default 1.5 x
+    ``density``) make thin, sparse or dense trunks."""
     _, crown_c, trunk_c = TREE_TYPES[kind]
     foliage = M(crown_c, density=density, noise=0.07, pattern="foliage", flat=0.35, spread=0.7,
                 alpha=(0.6, 0.98), low_alpha=0.2)
-    bark = M(trunk_c, density=density * 1.5, noise=0.04)
+    bark = M(trunk_c, density=density * 1.5 if trunk_density is None else trunk_density, noise=0.04)
     ps: list[Patch] = []
     if kind == "pine":
         rc = 0.22 * height
         ht = 0.22 * height
-        ps += cylinder((x, y, 0), 0.2, ht + 0.5, bark, caps="")
+        ps += cylinder((x, y, 0), 0.2 if trunk_r is None else trunk_r, ht + 0.5, bark, caps="")
         ps.append(frustum((x, y, 0), np.eye(3), rc, 0.0, ht, height, foliage))
         ps.append(frustum((x, y, 0), np.eye(3), 0.0, rc, ht, ht, foliage))
         crown = ((x, y, (ht + height) / 2), (2 * rc, 2 * rc, height - ht))
@@ -127,10 +130,10 @@ def tree(x, y, kind: str, height: float, density: float = 2.5):
         ht = 0.4 * height
         rz = 0.5 * (height - ht)
         rc = rz * (0.7 if kind == "birch" else 1.15)
-        ps += cylinder((x, y, 0), 0.13 if kind == "birch" else 0.25, ht + rz * 0.5, bark, caps="")
+        r = (0.13 if kind == "birch" else 0.25) if trunk_r is None else trunk_r
+        ps += cylinder((x, y, 0), r, ht + rz * 0.5, bark, caps="")
         ps.append(ellipsoid((x, y, ht + rz), (rc, rc, rz), np.eye(3), foliage))
         crown = ((x, y, ht + rz), (2 * rc, 2 * rc, 2 * rz))
-        rc = max(rc, 0.3)
     w = crown[1][0]
     return ps, ((x, y, height / 2), (w, w, height), 0.0), crown, foliage
 
@@ -157,6 +160,75 @@ def traffic_light(x, y, yaw, color, density: float = 8.0):
         ctr = _world(x, y, yaw, (0.22, 0, z))
         ps.append(frustum(ctr, R, 0.0, 0.12, 0.0, 0.0, M(c, density=density * 2, noise=0.02, alpha=(0.95, 0.995))))
     return ps, (tuple(_world(x, y, yaw, (0, 0, 2.2))), (0.5, 0.5, 4.4), yaw)
+
+
+def mast_traffic_light(x, y, yaw, color, arm: float, density: float = 8.0):
+    """Traffic light on a mast arm: a 5.6 m pole at (x, y), an arm ``arm`` metres long towards ``yaw`` at
+    5.4 m, and a signal head hanging near its end, its three lights facing local +y (the traffic whose lanes
+    the arm spans)."""
+    pole = M("dark grey", density=density, noise=0.02, shine=0.3)
+    house = M(color, density=density, noise=0.02, shine=0.3)
+    ps = cylinder((x, y, 0), 0.11, 5.6, pole, caps="top")
+    ps += cylinder(_world(x, y, yaw, (0, 0, 5.4)), 0.06, arm, pole, axis=rot_z(yaw) @ np.array([1.0, 0, 0]),
+                   caps="top")
+    ps += lbox(x, y, yaw, (arm - 0.3, 0, 4.85), (0.34, 0.32, 1.05), house)
+    R = frame_from_axis(rot_z(yaw) @ np.array([0.0, 1.0, 0.0]))
+    for z, c in ((5.15, (0.95, 0.1, 0.08)), (4.85, (0.98, 0.7, 0.08)), (4.55, (0.1, 0.85, 0.3))):
+        ctr = _world(x, y, yaw, (arm - 0.3, 0.17, z))
+        ps.append(frustum(ctr, R, 0.0, 0.12, 0.0, 0.0, M(c, density=density * 2, noise=0.02, alpha=(0.95, 0.995))))
+    return ps, (tuple(_world(x, y, yaw, (arm / 2, 0, 2.8))), (arm + 0.3, 0.4, 5.6), yaw)
+
+
+SIGN_TYPES = {  # shape, plate colour, inner colour (None: plain), plate size (m)
+    "stop sign": ("disc", "red", None, 0.38),
+    "parking sign": ("square", "blue", None, 0.6),
+    "speed limit sign": ("disc", "red", "white", 0.34),
+    "one-way sign": ("rect", "black", None, (0.9, 0.3)),
+}
+
+
+def sign_post(x, y, yaw, kind: str, height: float = 2.7, density: float = 8.0):
+    """A thin post with a sign plate on top facing ``yaw`` (its normal); grey back."""
+    shape, col, inner, size = SIGN_TYPES[kind]
+    post = M("silver", density=density, noise=0.02, shine=0.3)
+    face = M(col, density=density, noise=0.02, shine=0.2)
+    back = M("grey", density=density, noise=0.02)
+    ps = cylinder((x, y, 0), 0.035, height, post, caps="top")
+    w, h = (2 * size, 2 * size) if shape == "disc" else (size, size) if shape == "square" else size
+    if shape == "disc":
+        n = rot_z(yaw) @ np.array([1.0, 0.0, 0.0])
+        c = np.array([x, y, height - h / 2]) + 0.05 * n
+        ps.append(frustum(c, frame_from_axis(n), 0.0, size, 0.0, 0.0, face))
+        ps.append(frustum(c, frame_from_axis(-n), 0.0, size, 0.01, 0.01, back))
+        if inner:
+            ps.append(frustum(c, frame_from_axis(n), 0.0, 0.75 * size, 0.005, 0.005,
+                              M(inner, density=density, noise=0.02)))
+    else:
+        ps += lbox(x, y, yaw, (0.06, 0, height - h / 2), (0.02, w, h), {"+x": face, "-x": back}, faces="+x-x")
+        if shape == "rect":  # white arrow band
+            ps += lbox(x, y, yaw, (0.072, 0, height - h / 2), (0.002, 0.75 * w, 0.3 * h),
+                       M("white", density=density), faces="+x")
+    return ps, ((x, y, height / 2), (0.25, max(w, 0.2), height), yaw)
+
+
+def bollard(x, y, color, height: float = 1.0, radius: float = 0.1, density: float = 12.0):
+    """A short post with a white reflective band near the top and a low conical cap."""
+    m = M(color, density=density, noise=0.02, shine=0.3,
+          pattern="band", pargs=(height - 0.22, height - 0.12, (0.92, 0.92, 0.9)))
+    ps = cylinder((x, y, 0), radius, height, m, caps="")
+    ps.append(frustum((x, y, height), np.eye(3), radius, 0.0, 0.0, 0.4 * radius, M(color, density=density)))
+    return ps, ((x, y, (height + 0.04) / 2), (2 * radius, 2 * radius, height + 0.04), 0.0)
+
+
+def utility_pole(x, y, yaw, height: float, density: float = 6.0):
+    """A wooden pole with a cross-arm (along local y) and two insulators."""
+    wood = M((0.36, 0.26, 0.17), density=density, noise=0.04)
+    ps = cylinder((x, y, 0), 0.14, height, wood, caps="top")
+    ps += lbox(x, y, yaw, (0, 0, height - 0.5), (0.12, 1.8, 0.12), wood)
+    for s in (-0.75, 0.75):
+        ps += cylinder(_world(x, y, yaw, (0, s, height - 0.44)), 0.04, 0.16, M("white", density=density * 2),
+                       caps="top")
+    return ps, ((x, y, height / 2), (0.3, 1.8, height), yaw)
 
 
 def hydrant(x, y, color, density: float = 10.0):

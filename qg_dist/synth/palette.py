@@ -61,3 +61,8 @@ def avenue_name(i: int) -> str:
     if i < len(AVENUE_NAMES):
         return f"{AVENUE_NAMES[i]} Avenue"
     return f"{AVENUE_NAMES[i % len(AVENUE_NAMES)]} Avenue {i // len(AVENUE_NAMES) + 1}"
+
+STREET_NAMES = ["Main", "High", "Market", "Church", "Station", "Mill", "Bridge", "King", "Queen", "Park", "Water",
+                "Castle", "Harbour", "Union", "Garden"]
+AWNING_COLORS = ["red", "green", "blue", "orange", "yellow", "white", "purple", "teal"]
+BOLLARD_COLORS = ["black", "grey", "dark green", "yellow"]

@@ -42,6 +42,8 @@ class Material:
     flat: float = 0.06  # normal-axis sigma / in-plane sigma
     spread: float = 0.6  # in-plane sigma / cell size
     density: float = 1.0  # Gaussians per square metre, relative to the scene's base density
+    max_aspect: float = 0.0  # curved patches, if > 0: most a Gaussian may be longer than wide (area kept). A
+    # disc or cap with 1-2 Gaussians has one ring of cells as long as its circumference: needles without it
 
 
 @dataclass
@@ -230,9 +232,14 @@ def _grid(n: int, lu: float, lv: float, rng: np.random.Generator):
     return (iu + ju) / nu, (iv + jv) / nv, nu, nv
 
 
-def _clamp_cells(du: np.ndarray, dv: np.ndarray, cell: float):
+def _clamp_cells(du: np.ndarray, dv: np.ndarray, cell: float, max_aspect: float):
     lo, hi = 0.3 * cell, 3.5 * cell
-    return np.clip(du, lo, hi), np.clip(dv, lo, hi)
+    du, dv = np.clip(du, lo, hi), np.clip(dv, lo, hi)
+    if max_aspect > 0:  # same area, aspect ratio within [1 / max_aspect, max_aspect]
+        g = np.sqrt(du * dv)
+        r = np.sqrt(np.clip(du / dv, 1.0 / max_aspect, max_aspect))
+        du, dv = g * r, g / r
+    return du, dv
 
 
 def _sample_rect(p: Patch, n: int, rng):
@@ -276,7 +283,7 @@ def _sample_frustum(p: Patch, n: int, rng):
     cell = (t1 - t0) * rm * L / (nu * nv)
     du = r * (t1 - t0) / nu
     dv = cell / np.maximum(du, 1e-12)
-    du, dv = _clamp_cells(du, dv, math.sqrt(max(cell, 1e-18)))
+    du, dv = _clamp_cells(du, dv, math.sqrt(max(cell, 1e-18)), p.mat.max_aspect)
     return pos, tu, tv, du, dv, (th - th0) * max(rm, 1e-6), t * L, (th1 - th0) * rm, L
 
 
@@ -306,7 +313,7 @@ def _sample_ellipsoid(p: Patch, n: int, rng):
     cell = area / (nu * nv)
     du = lphi * (f1 - f0) / nu
     dv = np.linalg.norm(dz, axis=1) * (zhi - zlo) / nv
-    du, dv = _clamp_cells(du, dv, math.sqrt(max(cell, 1e-18)))
+    du, dv = _clamp_cells(du, dv, math.sqrt(max(cell, 1e-18)), p.mat.max_aspect)
     return pos, tu, tv, du, dv, phi * rmean, (z - zlo) * rmean, 2 * math.pi * rmean, (zhi - zlo) * rmean
 
 

@@ -8,7 +8,7 @@ along a segment from the camera that no occluder box (buildings, buses, tree cro
 other than its own crosses.
 
 Camera selection (``greedy_select``): lazy greedy (submodular) picks maximising sum_i min(views_i, want);
-``synth.build.plan_cameras`` uses it for the query views and for the held-out views of the evaluation
+``synth.camera_plan.plan_cameras`` uses it for the query views and for the held-out views of the evaluation
 protocol (index % 8 == 0), which are perturbations of query views.
 
 Cost: O(C * I) projections plus O(candidate pairs * 5 * occluders near the segment), in numba (threads
@@ -249,23 +249,6 @@ def greedy_select(vis: np.ndarray, k: int, want: int, *, allowed: np.ndarray | N
             extra += [int(c) for c in rest if c not in sel][: need - len(extra)]
         chosen += extra
     return chosen
-
-
-def interleave(query: list, held: list) -> list:
-    """Final order: held-out views at positions 0, 8, 16, ..., query views in between."""
-    out, qi, hi = [], 0, 0
-    total = len(query) + len(held)
-    for pos in range(total):
-        if pos % HELDOUT_EVERY == 0 and hi < len(held):
-            out.append(held[hi])
-            hi += 1
-        elif qi < len(query):
-            out.append(query[qi])
-            qi += 1
-        else:
-            out.append(held[hi])
-            hi += 1
-    return out
 
 
 def visibility_report(vis: np.ndarray) -> dict:
