@@ -42,13 +42,15 @@ def main() -> int:
     from ray.cluster_utils import Cluster
 
     from qg_dist.cameras.inria_json import read_cameras_json
-    from qg_dist.dist import ActorBudget, RayExecutor
+    from qg_dist.config import Config, apply_overrides
+    from qg_dist.distributed.executor import RayExecutor
+    from qg_dist.sources import StoreSource
     from qg_dist.query.views import query_view_indices
     from qg_dist.render.types import RenderResult
     from qg_dist.store.reader import open_store
     from qg_dist.store.writer import import_scene
     from qg_dist.synth.build import synth_scene
-    from qg_dist.tiles import render_store
+    from qg_dist.sortlast.render import render_store
 
     data = Path(args.data) / f"city-{args.gaussians}"
     if not (data / "scene.ply").exists():
@@ -70,9 +72,10 @@ def main() -> int:
     cluster.wait_for_nodes()
     ray.init(address=cluster.address, log_to_driver=False)
     try:
-        budget = ActorBudget(num_cpus=0.5, compositor_cpus=0.5)
+        cfg = apply_overrides(Config(), {"ray": {"num_cpus": 0.5, "compositor_cpus": 0.5},
+                                         "run": {"view_batch": args.views}}, "bench")
         t0 = time.perf_counter()
-        ex = RayExecutor(str(store_path), budget=budget, view_batch=args.views)
+        ex = RayExecutor(StoreSource.open(str(store_path)), cfg)
         views = ex.render_views(cams, idx)
         t_cold = time.perf_counter() - t0
         t0 = time.perf_counter()

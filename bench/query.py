@@ -29,13 +29,17 @@ from qg_dist.cameras.inria_json import read_cameras_json  # noqa: E402
 from qg_dist.cli.demo import pick_queries  # noqa: E402
 from qg_dist.config import QueryConfig  # noqa: E402
 from qg_dist.evaluate.metrics import iou_2d  # noqa: E402
-from qg_dist.query.pipeline import run_query  # noqa: E402
-from qg_dist.query.views import is_held_out, query_view_indices, render_views  # noqa: E402
+from qg_dist.config import Config  # noqa: E402
+from qg_dist.executors.local import LocalExecutor  # noqa: E402
+from qg_dist.query.candidates import ViewCandidates  # noqa: E402
+from qg_dist.query.pipeline import reduce_query  # noqa: E402
+from qg_dist.query.views import is_held_out, query_view_indices  # noqa: E402
 from qg_dist.scene.io import load_scene  # noqa: E402
 from qg_dist.scene.labels import read_instances, read_labels  # noqa: E402
 from qg_dist.segment.annotations import AnnotationSegmenter, match_instances  # noqa: E402
 from qg_dist.segment.base import SegView  # noqa: E402
 from qg_dist.segment.degrade import Degradation  # noqa: E402
+from qg_dist.sources import MemorySource  # noqa: E402
 
 DEGRADED = Degradation(dilate=4, drop=0.2, blobs=2, seed=0)
 
@@ -66,18 +70,20 @@ def quality(args) -> None:
     queries = pick_queries([dataclasses.asdict(i) for i in inst], args.queries)
     held = [c for i, c in enumerate(cams) if is_held_out(i, 8)]
     seen = {q: len(match_instances(inst, q)) for q in queries}
+    source = MemorySource(scene, data / "scene.ply", labels=labels)
+    seg = AnnotationSegmenter(inst)
+    spec = seg.channels(queries)
     t0 = time.perf_counter()
-    views = render_views(scene, cams, query_view_indices(len(cams)))
+    views = LocalExecutor(source, Config()).render_views(cams, query_view_indices(len(cams)), channels=spec)
+    for v in views:  # the label channels rode along with the image render
+        seg.accept(v.name, spec, v.channel_masks)
     t_render = time.perf_counter() - t0
-    seg = AnnotationSegmenter(scene, labels, inst)
-    t0 = time.perf_counter()
-    seg.prepare([SegView(v.name, v.rgb, v.camera, v.index) for v in views], queries)
-    t_prep = time.perf_counter() - t0
+    sviews = [SegView(v.name, v.rgb, v.camera, v.index) for v in views]
     gts = {q: np.flatnonzero(np.isin(labels, match_instances(inst, q))) for q in queries}
     print(f"## Retrieval quality: city, {len(scene):,} Gaussians, {len(queries)} queries, {len(views)} query views, "
           f"{len(held)} held-out views\n")
     print(f"Machine: {machine()}. Command: `python bench/query.py quality --gaussians {args.gaussians:g} "
-          f"--queries {args.queries}`. Render of the query views {t_render:.1f} s, label render {t_prep:.1f} s.\n")
+          f"--queries {args.queries}`. Render of the query views (label channels in the same pass) {t_render:.1f} s.\n")
     print("Queries: " + ", ".join(f'"{q}"' for q in queries) + "\n")
 
     def run(deg: Degradation, **over):
@@ -86,12 +92,13 @@ def quality(args) -> None:
         out = {}
         t = time.perf_counter()
         for q in queries:
-            out[q] = run_query(scene.positions, views, q, seg, cfg)
+            cands = [ViewCandidates.of_view(v, r.mask) for v, r in zip(views, seg.segment(sviews, q))]
+            out[q] = reduce_query(source.positions, q, cands, cfg)
         return out, (time.perf_counter() - t) / len(queries)
 
     def ious(sets: dict[str, np.ndarray]) -> dict[str, float]:
         pairs = [(gts[q], sets[q]) for q in queries]
-        px = iou_2d(scene, held, pairs)
+        px = iou_2d(source, held, pairs)
         return {q: c.iou for q, c in zip(queries, px)}
 
     def mean(d):

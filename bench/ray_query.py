@@ -100,7 +100,7 @@ def run_info(out: Path) -> dict:
 
 
 def actor_line(info: dict) -> str:
-    ray = info.get("ray", {})
+    ray = info.get("executor", {})
     actors = ray.get("actors", [])
     if not actors:
         return "no actors started (everything cached)"
@@ -171,13 +171,13 @@ def batch(args) -> list[str]:
 def write_masks(store_path: Path, d: Path, text: str, cams_scaled: list, out: Path) -> None:
     """PNG masks of ``text`` per query view, from the labels in the store (a perfect segmenter)."""
     from qg_dist.scene.labels import read_instances
-    from qg_dist.segment.annotations import StoreAnnotationSegmenter
+    from qg_dist.segment.annotations import AnnotationSegmenter, source_masks
     from qg_dist.segment.base import SegView
-    from qg_dist.store.reader import open_store
+    from qg_dist.sources import StoreSource
     from qg_dist.util.images import save_png
 
     _, inst = read_instances(d / "instances.json")
-    seg = StoreAnnotationSegmenter(open_store(store_path), inst)
+    seg = AnnotationSegmenter(inst, render_masks=source_masks(StoreSource.open(str(store_path)).labelled(None)))
     out.mkdir(parents=True, exist_ok=True)
     for r, (i, cam) in zip(seg.segment([SegView(c.name, None, c, i) for i, c in cams_scaled], text), cams_scaled):
         save_png(out / f"{cam.name}.png", (r.mask * 255).astype(np.uint8))

@@ -1,6 +1,6 @@
 # qg-dist image: head, CPU workers, GPU workers and job submitters all run this one image.
 #   docker build -t ghcr.io/qg-dist/qg-dist:0.1.0 -f deploy/Dockerfile .
-# (image name and Ray version: qg_dist/dist/deploy.py; tests/test_deploy.py checks they agree)
+# (image name and Ray version: qg_dist/distributed/deploy.py; tests/test_deploy.py checks they agree)
 ARG RAY_IMAGE=rayproject/ray:2.61.0-py311-gpu
 FROM ${RAY_IMAGE}
 

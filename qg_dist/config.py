@@ -1,13 +1,19 @@
-"""Every tunable, as dataclasses with one docstring per field.
+"""Every tunable, as dataclasses with one docstring and one constraint per field.
 
-Precedence: dataclass defaults < ``configs/default.toml`` style file given with ``--config`` < CLI flags.
-``configs/default.toml`` mirrors these defaults exactly (a test checks it); presets per regime
-(``configs/city.toml``, ``configs/indoor.toml``) override a few fields.
+Precedence: dataclass defaults < a ``configs/default.toml`` style file given with ``--config`` < flags
+(``--set SECTION.KEY=VALUE`` reaches any field). ``configs/default.toml`` mirrors these defaults exactly
+(a test checks it); presets per regime (``configs/city.toml``, ``configs/indoor.toml``) override a few.
+
+Constraints are data next to each field (``choices``, an interval ``ge``/``gt``/``le``/``lt``, the
+default's type) and are checked whenever a config is loaded or overridden: a bad value or an unknown key
+is one ``QGInputError`` naming the file (or "command line"), the field and what is allowed, before any
+work starts (``qg`` exits 2).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -16,117 +22,202 @@ from typing import Any
 from qg_dist.errors import QGInputError
 
 
-def _f(default, doc: str, **kw):
-    return field(default=default, metadata={"doc": doc, **kw})
+def _f(default, doc: str, *, choices: tuple | None = None, ge=None, gt=None, le=None, lt=None):
+    rules = {k: v for k, v in (("choices", choices), ("ge", ge), ("gt", gt), ("le", le), ("lt", lt)) if v is not None}
+    return field(default=default, metadata={"doc": doc, **rules})
 
 
 @dataclass
 class RenderConfig:
     """How views are rasterized."""
 
-    backend: str = _f("cpu", "rasterizer backend: cpu (numba, default), torch (CPU or CUDA), reference (slow, float64)")
-    device: str = _f("cpu", "torch device for the torch backend: cpu or cuda")
-    background: tuple[float, float, float] = _f((0.0, 0.0, 0.0), "RGB background colour in [0, 1]")
-    format: str = _f("png", "qg render output: png (image) or npz (rgb, alpha, depth, max_id, max_weight)")
+    backend: str = _f("cpu", "rasterizer backend: cpu (numba, default), torch (CPU or CUDA), reference (slow, float64)",
+                      choices=("cpu", "torch", "reference"))
+    device: str = _f("cpu", "torch device for the torch backend: cpu, cuda or cuda:N", choices=("cpu", "cuda", "cuda:N"))
+    background: tuple[float, float, float] = _f((0.0, 0.0, 0.0), "RGB background colour in [0, 1]", ge=0.0, le=1.0)
+    format: str = _f("png", "qg render output: png (image) or npz (rgb, alpha, depth, max_id, max_weight)",
+                     choices=("png", "npz"))
+
+    def check(self) -> str | None:
+        if self.device != "cpu" and self.backend != "torch":
+            return f"render.device = {self.device!r} needs render.backend = \"torch\" (got {self.backend!r})"
+        return None
 
 
 @dataclass
 class ViewsConfig:
     """Generated views, used when a scene comes without cameras.json."""
 
-    kind: str = _f("orbit", "orbit, aerial (grid of oblique aerial views) or street (street-level ring)")
-    count: int = _f(24, "number of generated views")
-    width: int = _f(512, "image width in pixels")
-    height: int = _f(512, "image height in pixels")
-    fov_deg: float = _f(60.0, "horizontal field of view in degrees")
+    kind: str = _f("orbit", "orbit, aerial (grid of oblique aerial views) or street (street-level ring)",
+                   choices=("orbit", "aerial", "street"))
+    count: int = _f(24, "number of generated views", ge=1)
+    width: int = _f(512, "image width in pixels", ge=8, le=16384)
+    height: int = _f(512, "image height in pixels", ge=8, le=16384)
+    fov_deg: float = _f(60.0, "horizontal field of view in degrees", gt=0.0, lt=180.0)
     up: tuple[float, float, float] = _f((0.0, 0.0, 1.0), "world up of generated views (COLMAP/Inria captures: often [0, -1, 0])")
-    robust_bounds: float = _f(0.01, "generated views frame the centres' [q, 1 - q] quantile box (ignores floaters)")
+    robust_bounds: float = _f(0.01, "generated views frame the centres' [q, 1 - q] quantile box (ignores floaters)",
+                              ge=0.0, lt=0.5)
 
-
-@dataclass
-class SynthConfig:
-    """Labelled synthetic scenes (qg synth)."""
-
-    gaussians: int = _f(1_000_000, "number of Gaussians written (exact)")
-    seed: int = _f(0, "random seed: the same seed gives byte-identical files")
-    sh_degree: int = _f(0, "SH degree of the written scene (0..3)")
-    width: int = _f(512, "camera image width")
-    height: int = _f(512, "camera image height")
+    def check(self) -> str | None:
+        if not any(self.up):
+            return "views.up = [0, 0, 0]: the up direction must be a non-zero vector"
+        return None
 
 
 @dataclass
 class QueryConfig:
     """Retrieval: lifting, temporal fusion, clustering, completion (qg query / qg batch)."""
 
-    holdout_every: int = _f(8, "cameras with index % holdout_every == 0 are held out for evaluation (0: none)")
-    views: int = _f(0, "query views used (evenly spaced among the non-held-out cameras); 0 = all of them")
-    purity: float = _f(0.5, "drop candidates winning less than this share of their pixels inside the masks (0: off)")
+    holdout_every: int = _f(8, "cameras with index % holdout_every == 0 are held out for evaluation (0: none)", ge=0)
+    views: int = _f(0, "query views used (evenly spaced among the non-held-out cameras); 0 = all of them", ge=0)
+    purity: float = _f(0.5, "drop candidates winning less than this share of their pixels inside the masks (0: off)",
+                       ge=0.0, le=1.0)
     fusion: bool = _f(True, "temporal fusion across views (false: union of the lifted sets)")
-    eta: float = _f(1.5, "fusion threshold tau_t = eta * median mean-distance of the view's candidates")
-    reject_cap: float = _f(0.5, "fusion never rejects more than this share of a view's candidates")
-    max_voxels: int = _f(4096, "voxels of the mean-distance estimator (error bound shrinks as it grows)")
-    cluster: str = _f("multi-stage", "multi-stage (the method), hdbscan (single-pass ablation) or none")
-    phase1_select: str = _f("views", "phase 1 keeps the largest cluster among those lifted by enough views (views) or the largest (size, the paper)")
-    view_quorum: float = _f(0.5, "views: a cluster competes when lifted by >= this share of the best-seen cluster's views")
-    knn_k: int = _f(8, "k of the k-NN distance that adapts the DBSCAN eps to the point density")
-    eps_quantile: float = _f(0.9, "phase 1: eps = this quantile of the k-NN distances")
-    min_samples: int = _f(9, "phase 1 and 2 DBSCAN min_samples (knn_k + 1: a point whose k-NN distance is <= eps is core)")
-    split_factor: float = _f(0.5, "phase 2 splits C1 with eps = split_factor * eps1")
-    min_sub_fraction: float = _f(0.1, "phase 2 candidates hold at least this share of C1")
-    strict_quantile: float = _f(0.85, "phase 3: eps = this quantile of the k-NN distances inside C2")
-    strict_min_samples: int = _f(9, "phase 3 DBSCAN min_samples")
-    hdbscan_min_cluster_size: int = _f(20, "min_cluster_size of the HDBSCAN ablation")
+    eta: float = _f(1.5, "fusion threshold tau_t = eta * median mean-distance of the view's candidates", gt=0.0)
+    reject_cap: float = _f(0.5, "fusion never rejects more than this share of a view's candidates", ge=0.0, le=1.0)
+    max_voxels: int = _f(4096, "voxels of the mean-distance estimator (error bound shrinks as it grows)", ge=8)
+    cluster: str = _f("multi-stage", "multi-stage (the method), hdbscan (single-pass ablation) or none",
+                      choices=("multi-stage", "hdbscan", "none"))
+    phase1_select: str = _f("views", "phase 1 keeps the largest cluster among those lifted by enough views (views) or the largest (size, the paper)",
+                            choices=("views", "size"))
+    view_quorum: float = _f(0.5, "views: a cluster competes when lifted by >= this share of the best-seen cluster's views",
+                            ge=0.0, le=1.0)
+    knn_k: int = _f(8, "k of the k-NN distance that adapts the DBSCAN eps to the point density", ge=1)
+    eps_quantile: float = _f(0.9, "phase 1: eps = this quantile of the k-NN distances", gt=0.0, le=1.0)
+    min_samples: int = _f(9, "phase 1 and 2 DBSCAN min_samples (knn_k + 1: a point whose k-NN distance is <= eps is core)", ge=1)
+    split_factor: float = _f(0.5, "phase 2 splits C1 with eps = split_factor * eps1", gt=0.0, le=1.0)
+    min_sub_fraction: float = _f(0.1, "phase 2 candidates hold at least this share of C1", ge=0.0, le=1.0)
+    strict_quantile: float = _f(0.85, "phase 3: eps = this quantile of the k-NN distances inside C2", gt=0.0, le=1.0)
+    strict_min_samples: int = _f(9, "phase 3 DBSCAN min_samples", ge=1)
+    hdbscan_min_cluster_size: int = _f(20, "min_cluster_size of the HDBSCAN ablation", ge=2)
     completion: bool = _f(True, "add Gaussians inside the instance's closed voxel hull that no view argues against")
-    completion_hull: str = _f("convex", "completion region: voxel (closed, dilated voxel hull) or convex (convex hull, grown by the dilation)")
-    completion_resolution: int = _f(96, "voxels along the instance's longest side for the completion hull")
-    completion_dilate: int = _f(1, "voxels the hull is grown by (thin parts, second surface layers)")
-    multi_min_size: int = _f(30, "--multi: smallest phase-1 cluster returned as an instance (Gaussians)")
-    multi_min_fraction: float = _f(0.02, "--multi: smallest phase-1 cluster as a share of the fused set")
+    completion_hull: str = _f("convex", "completion region: voxel (closed, dilated voxel hull) or convex (convex hull, grown by the dilation)",
+                              choices=("voxel", "convex"))
+    completion_resolution: int = _f(96, "voxels along the instance's longest side for the completion hull", ge=2, le=1024)
+    completion_dilate: int = _f(1, "voxels the hull is grown by (thin parts, second surface layers)", ge=0)
+    multi_min_size: int = _f(30, "--multi: smallest phase-1 cluster returned as an instance (Gaussians)", ge=1)
+    multi_min_fraction: float = _f(0.02, "--multi: smallest phase-1 cluster as a share of the fused set", ge=0.0, le=1.0)
 
 
 @dataclass
 class SegmentConfig:
     """2D segmenters and mask degradations."""
 
-    segmenter: str = _f("annotations", "annotations (ground truth of labelled scenes), masks (PNG folder) or grounded-sam")
-    mask_dilate: int = _f(0, "annotations: dilate every mask by this many pixels")
-    mask_erode: int = _f(0, "annotations: erode every mask by this many pixels")
-    mask_drop: float = _f(0.0, "annotations: probability of losing a view's mask")
-    mask_blobs: int = _f(0, "annotations: spurious blobs added per view")
-    mask_seed: int = _f(0, "annotations: seed of the degradations")
-    box_threshold: float = _f(0.3, "grounded-sam: Grounding DINO box score threshold")
-    text_threshold: float = _f(0.25, "grounded-sam: Grounding DINO text threshold")
+    segmenter: str = _f("annotations", "annotations (ground truth of labelled scenes), masks (PNG folder) or grounded-sam",
+                        choices=("annotations", "masks", "grounded-sam"))
+    mask_dilate: int = _f(0, "annotations: dilate every mask by this many pixels", ge=0)
+    mask_erode: int = _f(0, "annotations: erode every mask by this many pixels", ge=0)
+    mask_drop: float = _f(0.0, "annotations: probability of losing a view's mask", ge=0.0, le=1.0)
+    mask_blobs: int = _f(0, "annotations: spurious blobs added per view", ge=0)
+    mask_seed: int = _f(0, "annotations: seed of the degradations", ge=0)
+    box_threshold: float = _f(0.3, "grounded-sam: Grounding DINO box score threshold", ge=0.0, le=1.0)
+    text_threshold: float = _f(0.25, "grounded-sam: Grounding DINO text threshold", ge=0.0, le=1.0)
+
+
+@dataclass
+class RunConfig:
+    """How a query job runs: where views are rendered and what it keeps between views."""
+
+    executor: str = _f("local", "local (in-process) or ray (tile actors on a Ray cluster; the scene must be a tile store)",
+                       choices=("local", "ray"))
+    view_batch: int = _f(8, "views rendered, segmented and persisted together: the unit of resume", ge=1)
+    tile_cache_mb: float = _f(512.0, "STORE: most MB kept between views (loaded tiles, their centres and labels; 0: none)",
+                              ge=0.0)
+
+
+@dataclass
+class RayConfig:
+    """Ray executor: what each tile actor, compositor and reducer task declares, and when reducers go to Ray."""
+
+    actors: int = _f(0, "tile actors to start (0: as many as the cluster's free CPUs hold beside one compositor)", ge=0)
+    num_cpus: float = _f(1.0, "CPUs per tile actor (held for the actor's lifetime)", gt=0.0)
+    num_gpus: float = _f(0.25, "GPUs per tile actor, declared only when the cluster has a GPU", ge=0.0)
+    cache_tiles: int = _f(2, "loaded tiles kept per actor (LRU); 1 tile is read once per view batch anyway", ge=1)
+    compositor_cpus: float = _f(1.0, "CPUs per compositor task (one task folds one view)", gt=0.0)
+    max_restarts: int = _f(3, "actor restarts after a crash (fault tolerance)", ge=0)
+    max_task_retries: int = _f(3, "retries of a render call on a restarted actor (calls are pure)", ge=0)
+    max_in_flight: int = _f(0, "render calls and compositor tasks pending at once (0: twice the actors)", ge=0)
+    reduce_min_queries: int = _f(4, "batches of at least this many queries reduce on Ray tasks (fewer: in the driver, no task start-up)", ge=1)
+    reducer_cache_mb: float = _f(256.0, "centres each reducer task keeps (MB), what it declares beside its base", gt=0.0)
 
 
 @dataclass
 class Config:
     render: RenderConfig = field(default_factory=RenderConfig)
     views: ViewsConfig = field(default_factory=ViewsConfig)
-    synth: SynthConfig = field(default_factory=SynthConfig)
     query: QueryConfig = field(default_factory=QueryConfig)
     segment: SegmentConfig = field(default_factory=SegmentConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+    ray: RayConfig = field(default_factory=RayConfig)
 
 
-def _coerce(path: str, key: str, default: Any, value: Any) -> Any:
-    if isinstance(default, bool):
+# -- checking ------------------------------------------------------------------------------------------
+
+def allowed(f: dataclasses.Field) -> str:
+    """What a field accepts, in words (for errors and docs)."""
+    m, d = f.metadata, f.default
+    kind = ("true or false" if isinstance(d, bool) else "an integer" if isinstance(d, int)
+            else "a number" if isinstance(d, float) else f"a list of {len(d)} numbers" if isinstance(d, tuple)
+            else "a string")
+    if "choices" in m:
+        return "one of " + ", ".join(f'"{c}"' for c in m["choices"])
+    bounds = [f"{op} {m[k]}" for k, op in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")) if k in m]
+    return kind + (" " + " and ".join(bounds) if bounds else "")
+
+
+def _choice_ok(value: str, choices: tuple) -> bool:
+    for c in choices:
+        if c.endswith(":N") and value.startswith(c[:-1]) and value[len(c) - 1:].isdigit():
+            return True
+    return value in choices
+
+
+def _number_ok(v: float, m: dict) -> bool:
+    return (math.isfinite(v) and ("ge" not in m or v >= m["ge"]) and ("gt" not in m or v > m["gt"])
+            and ("le" not in m or v <= m["le"]) and ("lt" not in m or v < m["lt"]))
+
+
+def check_value(f: dataclasses.Field, value: Any) -> Any:
+    """``value`` coerced to the field's type (int -> float, list -> tuple), or ValueError when it is not
+    allowed."""
+    d, m = f.default, f.metadata
+    if isinstance(d, bool):
         ok = isinstance(value, bool)
-    elif isinstance(default, int):
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    elif isinstance(default, float):
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif isinstance(d, int):
+        ok = isinstance(value, int) and not isinstance(value, bool) and _number_ok(value, m)
+    elif isinstance(d, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and _number_ok(float(value), m)
         value = float(value) if ok else value
-    elif isinstance(default, tuple):
-        ok = isinstance(value, (list, tuple)) and len(value) == len(default)
+    elif isinstance(d, tuple):
+        ok = (isinstance(value, (list, tuple)) and len(value) == len(d)
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) and _number_ok(float(v), m) for v in value))
         value = tuple(float(v) for v in value) if ok else value
     else:
-        ok = isinstance(value, type(default))
+        ok = isinstance(value, str) and ("choices" not in m or _choice_ok(value, m["choices"]))
     if not ok:
-        raise QGInputError(path, f"{key} = {value!r}: expected {type(default).__name__} like {default!r}")
+        raise ValueError(f"expected {allowed(f)}")
     return value
 
 
+def validate(cfg: Config, source: str) -> Config:
+    """Check every field and each section's own rules; QGInputError naming ``source`` at the first problem."""
+    for sec in dataclasses.fields(cfg):
+        obj = getattr(cfg, sec.name)
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            try:
+                check_value(f, v)
+            except ValueError as exc:
+                raise QGInputError(source, f"{sec.name}.{f.name} = {v!r}: {exc}") from None
+        check = getattr(obj, "check", None)
+        problem = check() if check is not None else None
+        if problem:
+            raise QGInputError(source, problem)
+    return cfg
+
+
 def apply_overrides(cfg: Config, data: dict, source: str) -> Config:
-    """Return a copy of ``cfg`` with ``{section: {field: value}}`` applied; unknown keys are errors."""
+    """A copy of ``cfg`` with ``{section: {field: value}}`` applied and checked; unknown keys are errors."""
     cfg = dataclasses.replace(cfg, **{f.name: dataclasses.replace(getattr(cfg, f.name))
                                       for f in dataclasses.fields(cfg)})
     sections = {f.name for f in dataclasses.fields(cfg)}
@@ -138,8 +229,24 @@ def apply_overrides(cfg: Config, data: dict, source: str) -> Config:
         for key, value in values.items():
             if key not in names:
                 raise QGInputError(source, f"unknown key {sec}.{key} (known: {', '.join(sorted(names))})")
-            setattr(obj, key, _coerce(source, f"{sec}.{key}", names[key].default, value))
-    return cfg
+            try:
+                setattr(obj, key, check_value(names[key], value))
+            except ValueError as exc:
+                raise QGInputError(source, f"{sec}.{key} = {value!r}: {exc}") from None
+    return validate(cfg, source)
+
+
+def parse_assignment(text: str) -> tuple[str, str, Any]:
+    """``SECTION.KEY=VALUE`` (VALUE in TOML syntax; a bare word is a string) -> (section, key, value)."""
+    name, sep, raw = text.partition("=")
+    sec, dot, key = name.strip().partition(".")
+    if not sep or not dot or not sec or not key:
+        raise QGInputError("command line", f"--set {text!r}: expected SECTION.KEY=VALUE, e.g. query.eta=2.0")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return sec, key, value
 
 
 def load_config(path: str | os.PathLike | None = None) -> Config:
@@ -158,7 +265,7 @@ def load_config(path: str | os.PathLike | None = None) -> Config:
 
 
 def config_to_toml(cfg: Config) -> str:
-    """TOML text of a config, with each field's docstring as a comment."""
+    """TOML text of a config, with each field's docstring and what it accepts as a comment."""
     out = []
     for sec in dataclasses.fields(cfg):
         obj = getattr(cfg, sec.name)
@@ -173,7 +280,7 @@ def config_to_toml(cfg: Config) -> str:
                 text = "[" + ", ".join(repr(x) for x in v) + "]"
             else:
                 text = repr(v)
-            out.append(f"# {f.metadata['doc']}")
+            out.append(f"# {f.metadata['doc']} ({allowed(f)})")
             out.append(f"{f.name} = {text}")
         out.append("")
     return "\n".join(out)

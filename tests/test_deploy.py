@@ -12,7 +12,7 @@ import pytest
 yaml = pytest.importorskip("yaml")
 tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
 
-from qg_dist.dist import deploy  # noqa: E402
+from qg_dist.distributed import deploy  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"

@@ -66,21 +66,21 @@ def test_retrieval_quality_on_clean_masks(indoor_small, batch_out, capsys):
 
 
 def test_each_stage_keeps_precision_under_degraded_masks(indoor_small, tmp_path):
-    from qg_dist.config import QueryConfig
-    from qg_dist.query.session import QuerySession
     from qg_dist.cameras.inria_json import read_cameras_json
+    from qg_dist.config import Config, QueryConfig
+    from qg_dist.run.session import QuerySession
     from qg_dist.scene.labels import read_instances
     from qg_dist.segment.annotations import AnnotationSegmenter
     from qg_dist.segment.degrade import Degradation
+    from qg_dist.sources import MemorySource
 
     scene = load_scene(indoor_small / "scene.ply")
     labels = read_labels(indoor_small / "labels.npy", len(scene))
     _, inst = read_instances(indoor_small / "instances.json")
-    seg = AnnotationSegmenter(scene, labels, inst, degradation=Degradation(dilate=4, drop=0.2, blobs=2, seed=1))
-    from qg_dist.config import Config
-
-    s = QuerySession(scene, read_cameras_json(indoor_small / "cameras.json"), Config(), seg)
-    res = s.query("navy vase")
+    source = MemorySource(scene, indoor_small / "scene.ply", labels=labels)
+    seg = AnnotationSegmenter(inst, degradation=Degradation(dilate=4, drop=0.2, blobs=2, seed=1))
+    with QuerySession(source, read_cameras_json(indoor_small / "cameras.json"), Config(), seg) as s:
+        res = s.query("navy vase")
     gt = np.flatnonzero(labels == next(i.id for i in inst if i.text == "navy vase"))
     prec = {k: np.isin(v, gt).mean() for k, v in res.stage_ids.items()}
     rec = {k: np.isin(gt, v).mean() for k, v in res.stage_ids.items()}

@@ -43,7 +43,7 @@ def _object_with_clutter(rng):
 def test_multi_stage_recovers_the_object():
     rng = np.random.default_rng(0)
     pts, truth = _object_with_clutter(rng)
-    idx, trace = multi_stage(pts, ClusterParams())
+    idx, trace = multi_stage(pts, ClusterParams.of())
     got = np.zeros(len(pts), bool)
     got[idx] = True
     iou = (got & truth).sum() / (got | truth).sum()

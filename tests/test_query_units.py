@@ -4,18 +4,19 @@ import numpy as np
 import pytest
 
 from qg_dist.query.complete import complete_instance, contradicted, hull_members
-from qg_dist.query.lift import Votes, lift_mask, merge_votes, view_votes
+from qg_dist.query.lift import Votes, merge_votes, view_votes
 from qg_dist.query.views import query_view_indices
 from qg_dist.segment.degrade import Degradation
 from qg_dist.util.slug import slugify
 
 
-def test_lift_mask_is_algorithm_1():
-    max_id = np.array([[3, 3, -1], [7, 2, 2]])
+def test_votes_are_algorithm_1():
+    max_id = np.array([[2, 2, -1], [3, 7, 7]])
     mask = np.array([[True, False, True], [True, True, False]])
-    assert lift_mask(max_id, mask).tolist() == [2, 3, 7]  # -1 (no Gaussian) never votes
+    v = view_votes(max_id, mask)
+    assert v.ids[v.inside > 0].tolist() == [2, 3, 7]  # -1 (no Gaussian) never votes
     with pytest.raises(ValueError):
-        lift_mask(max_id, mask[:1])
+        view_votes(max_id, mask[:1])
 
 
 def test_votes_count_inside_and_outside_and_merge():
@@ -92,7 +93,7 @@ def test_sparse_view_candidates_equal_plain_votes():
     max_id = rng.integers(-1, 50, (30, 40))
     view = RenderedView(1, Camera.look_at("a", (0, -5, 0), (0, 0, 0), width=40, height=30), np.zeros((30, 40, 3)),
                         max_id, np.zeros((30, 40), np.float32))
-    from qg_dist.query.checkpoint import ViewCandidates
+    from qg_dist.query.candidates import ViewCandidates
 
     for k in range(3):
         mask = rng.random((30, 40)) < 0.3

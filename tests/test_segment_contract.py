@@ -24,12 +24,18 @@ def views(indoor_small):
     return [SegView(c.name, render(scene, c).rgb, c, i + 1) for i, c in enumerate(cams)]
 
 
-def _annotations(indoor_small, tmp_path_factory, views):
-    from qg_dist.segment.annotations import AnnotationSegmenter
+def _labelled_source(indoor_small):
+    from qg_dist.sources import MemorySource
 
     scene = load_scene(indoor_small / "scene.ply")
+    return MemorySource(scene, indoor_small / "scene.ply", labels=read_labels(indoor_small / "labels.npy", len(scene)))
+
+
+def _annotations(indoor_small, tmp_path_factory, views):
+    from qg_dist.segment.annotations import AnnotationSegmenter, source_masks
+
     _, inst = read_instances(indoor_small / "instances.json")
-    return AnnotationSegmenter(scene, read_labels(indoor_small / "labels.npy", len(scene)), inst), True
+    return AnnotationSegmenter(inst, render_masks=source_masks(_labelled_source(indoor_small))), True
 
 
 def _masks(indoor_small, tmp_path_factory, views):
@@ -89,13 +95,33 @@ def test_ground_truth_segmenters_find_the_object_and_nothing_for_nonsense(segmen
     assert all(not r.mask.any() for r in empty) and all(r.score in (None, 0.0) for r in empty)
 
 
-def test_annotations_prepare_gives_the_same_masks(indoor_small, tmp_path_factory, views):
-    ann, _ = _annotations(indoor_small, tmp_path_factory, views)
-    direct = [r.mask for r in ann.segment(views, QUERY)]
-    fresh, _ = _annotations(indoor_small, tmp_path_factory, views)
-    fresh.prepare(views, [QUERY, "vase", "purple elephant"])
-    for a, b in zip(direct, [r.mask for r in fresh.segment(views, QUERY)]):
-        np.testing.assert_array_equal(a, b)
+def test_annotation_masks_carried_by_the_render_pass_equal_the_separate_label_render(indoor_small, views,
+                                                                                      monkeypatch):
+    """The ChannelSegmenter path: the label channels of a batch blended in the image render (and a pass of
+    more channels than one render carries, split in chunks) give the masks of a label render per set."""
+    import qg_dist.executors.local as local
+    from qg_dist.config import Config
+    from qg_dist.segment.annotations import AnnotationSegmenter
+    from qg_dist.segment.base import ChannelSegmenter, channels_of
+
+    _, inst = read_instances(indoor_small / "instances.json")
+    ann, _ = _annotations(indoor_small, None, views)
+    texts = [QUERY, "vase", "purple elephant"] + [i.text for i in inst]
+    direct = {t: [r.mask for r in ann.segment(views, t)] for t in texts}
+    carried = AnnotationSegmenter(inst)  # no renderer of its own: every mask must come from the pass
+    assert isinstance(carried, ChannelSegmenter)
+    spec = channels_of(carried, texts)
+    assert spec.n == len({tuple(sorted(s)) for s in spec.sets}) >= 3
+    monkeypatch.setattr(local, "CHANNELS_PER_PASS", 2)  # several passes for one spec
+    ex = local.LocalExecutor(_labelled_source(indoor_small), Config())
+    cams = [v.camera for v in views]
+    for v in ex.render_views(cams, list(range(len(cams))), channels=spec):
+        assert v.channel_masks.shape == (spec.n, v.camera.height, v.camera.width)
+        carried.accept(v.name, spec, v.channel_masks)
+        assert carried.missing(v.name, spec) is None
+    for t in texts:
+        for a, b in zip(direct[t], [r.mask for r in carried.segment(views, t)]):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_annotation_matching_rules(indoor_small):

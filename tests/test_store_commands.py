@@ -12,7 +12,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from qg_dist.cli.main import main
-from qg_dist.query.positions import ArrayPositions, StorePositions
+from qg_dist.query.positions import ArrayPositions
+from qg_dist.store.positions import StorePositions
 from qg_dist.scene.io import load_scene
 from qg_dist.store import import_scene, open_store
 
@@ -79,7 +80,7 @@ def test_gather_keeps_input_order_of_ids(city_small, city_store):
     ref = scene.subset(ids)
     for name in ("positions", "scales", "quats", "opacity", "sh"):
         np.testing.assert_array_equal(getattr(sub, name), getattr(ref, name))
-    from qg_dist.tiles.cache import TileCache
+    from qg_dist.sortlast.cache import TileCache
 
     cache = TileCache(store, 1 << 30)
     for t in range(0, store.n_tiles, 2):  # half the tiles in memory, half read row by row
@@ -91,7 +92,7 @@ def test_gather_keeps_input_order_of_ids(city_small, city_store):
 
 
 def test_tile_cache_stays_within_budget(city_store):
-    from qg_dist.tiles.cache import TileCache, tile_nbytes
+    from qg_dist.sortlast.cache import TileCache, tile_nbytes
 
     store = open_store(city_store)
     one = tile_nbytes(store.load_tile(0))
@@ -99,7 +100,7 @@ def test_tile_cache_stays_within_budget(city_store):
     for t in [0, 1, 2, 0, 3, 0, 1]:
         assert cache.load(t).id == t
         assert cache.bytes <= cache.budget
-    assert cache.hits >= 1 and len(cache._tiles) <= 3
+    assert cache.hits >= 1 and len(cache.lru) <= 3
 
 
 def test_render_store_matches_the_scene(city_small, city_store, tmp_path):

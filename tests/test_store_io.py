@@ -12,7 +12,7 @@ import pytest
 from qg_dist.errors import QGInputError
 from qg_dist.scene.model import GaussianScene
 from qg_dist.scene.ply_write import write_ply
-from qg_dist.store import schema, writer
+from qg_dist.store import schema, tile_writer
 from qg_dist.store.reader import is_tile_store, open_store
 from qg_dist.store.tile import sigma3_half_extents
 from qg_dist.store.writer import import_scene
@@ -128,7 +128,7 @@ def test_overwrite_replaces_a_store(tmp_path, scene_file):
 def test_interrupted_import_leaves_no_complete_store_and_resumes(tmp_path, scene_file, monkeypatch):
     ply, lab, scene, labels = scene_file
     out = tmp_path / "city.zarr"
-    real = writer._write_rows
+    real = tile_writer.write_rows
     calls = {"n": 0, "limit": None}
 
     def failing(*args, **kw):
@@ -137,11 +137,11 @@ def test_interrupted_import_leaves_no_complete_store_and_resumes(tmp_path, scene
             raise KeyboardInterrupt("simulated interruption")
         return real(*args, **kw)
 
-    monkeypatch.setattr(writer, "_write_rows", failing)
+    monkeypatch.setattr(tile_writer, "write_rows", failing)
     import_scene(ply, tmp_path / "count.zarr", max_per_tile=K, labels=lab, block_size=500)
     calls.update(n=0, limit=3 * calls["n"] // 4)  # interrupt three quarters of the way through
 
-    monkeypatch.setattr(writer, "_write_rows", failing)
+    monkeypatch.setattr(tile_writer, "write_rows", failing)
     with pytest.raises(KeyboardInterrupt):
         import_scene(ply, out, max_per_tile=K, labels=lab, block_size=500)
     assert not out.exists() and (tmp_path / "city.zarr.partial").exists()
@@ -151,7 +151,7 @@ def test_interrupted_import_leaves_no_complete_store_and_resumes(tmp_path, scene
         open_store(tmp_path / "city.zarr.partial")
     assert is_tile_store(out)
 
-    monkeypatch.setattr(writer, "_write_rows", real)
+    monkeypatch.setattr(tile_writer, "write_rows", real)
     res = import_scene(ply, out, max_per_tile=K, labels=lab, block_size=500)
     assert res.status == "resumed" and res.resumed_tiles >= 1
     assert not (tmp_path / "city.zarr.partial").exists()
@@ -161,7 +161,7 @@ def test_interrupted_import_leaves_no_complete_store_and_resumes(tmp_path, scene
 def test_interrupted_import_with_other_settings_restarts_cleanly(tmp_path, scene_file, monkeypatch):
     ply, _, scene, _ = scene_file
     out = tmp_path / "city.zarr"
-    monkeypatch.setattr(writer, "_write_rows", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("disk full")))
+    monkeypatch.setattr(tile_writer, "write_rows", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("disk full")))
     with pytest.raises(RuntimeError):
         import_scene(ply, out, max_per_tile=K)
     monkeypatch.undo()
@@ -334,10 +334,10 @@ def test_store_tiles_and_ghosts_match_the_in_memory_tiling(store, scene_file):
         assert np.allclose(getattr(st.index, name), getattr(index, name)), name
 
 
-def test_byte_lru_keeps_its_budget_and_the_newest_entry():
-    from qg_dist.util.lru import ByteLRU
+def test_lru_keeps_its_budget_in_bytes_and_never_keeps_what_cannot_fit():
+    from qg_dist.util.lru import LRU
 
-    lru, loads = ByteLRU(3000), []
+    lru, loads = LRU(3000), []
 
     def load(k):
         loads.append(k)
@@ -346,10 +346,15 @@ def test_byte_lru_keeps_its_budget_and_the_newest_entry():
     for k in ("a", "b", "c", "a", "d"):
         lru.get(k, lambda k=k: load(k))
     assert loads == ["a", "b", "c", "d"] and lru.bytes == 3000  # "a" was a hit; "b" was evicted for "d"
+    assert (lru.hits, lru.misses) == (1, 4) and lru.peek("b") is None and lru.peek("a") is not None
     lru.get("b", lambda: load("b"))
-    assert loads[-1] == "b"
-    lru.get("big", lambda: load("big"))  # larger than the budget: kept alone
-    assert lru.bytes == 5000
+    assert loads[-1] == "b" and lru.bytes == 3000
+    big = lru.get("big", lambda: load("big"))  # larger than the whole budget: returned, not kept
+    assert big.nbytes == 5000 and "big" not in lru and lru.bytes == 3000
+    counted = LRU(2, size=lambda v: 1)  # a budget in items (a tile actor's cache)
+    for k in "xyz":
+        counted.put(k, object())
+    assert len(counted) == 2 and "x" not in counted
 
 
 def test_subset_memo_answers_subsets_of_the_last_set_only():

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from qg_dist.store.kdtree import build_kdtree
 from qg_dist.store.order import camera_order, front_to_back
 from qg_dist.store.tile import split_scene
-from qg_dist.tiles.tile_render import render_tiled
+from qg_dist.sortlast.render import render_tiled
 
 from test_tiles_render import outside_camera, random_scene, render  # noqa: E402 (same folder)
 

@@ -11,12 +11,14 @@ from qg_dist.render.api import render_partial
 from qg_dist.render.types import RenderPartial
 from qg_dist.scene.model import GaussianScene
 from qg_dist.store.tile import Tile, split_scene, straddles_wall
-from qg_dist.tiles.composite import (
+from qg_dist.sortlast.composite import (
     FrontToBack, TilePartial, composite, empty_partial, over, over_placed, paste,
 )
-from qg_dist.tiles.tile_render import (
-    crop_camera, index_footprint, render_store, render_tile, render_tiled, splat_footprint,
+from qg_dist.sortlast.footprint import (
+    footprint_fast, index_footprint, index_footprints, splat_footprint, tile_index_footprint,
 )
+from qg_dist.sortlast.render import crop_camera, render_store, render_tile, render_tiled
+from qg_dist.store.tile import clip_box, clip_boxes
 
 RES = 48
 
@@ -86,8 +88,6 @@ def test_footprints_cover_every_pixel_a_tile_touches(seed, inside, big):
     touched = (full.transmittance < 1) | (full.max_id >= 0)
     lo, hi = scene.positions.min(0), scene.positions.max(0)
     smax = float(np.exp(scene.scales.max()))
-    from qg_dist.tiles.drawn import footprint_fast
-
     ref = splat_footprint(scene.positions, scene.scales, cam)
     # the numba footprint (what render_tile uses) is the reference's rect, to the pixel
     assert footprint_fast(scene.positions, np.exp(scene.scales.astype(np.float64).max(axis=1)), cam) == ref
@@ -238,7 +238,7 @@ def _tiled_vs_mono(seed: int, mode: str):
 @settings(max_examples=12, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1))
 def test_composite_equals_monolithic(seed):
-    """Ghost copies + clipping to the cell (clip_raster): the kd-order composite is the single-pass render,
+    """Ghost copies + clipping to the cell (sortlast.render): the kd-order composite is the single-pass render,
     up to the 1e-4 transmittance stop and rounding."""
     tree, mono, comp, same_ids = _tiled_vs_mono(seed, "exact")
     assert tree.n_tiles >= 4
@@ -271,7 +271,8 @@ def test_plain_composite_is_close_with_wall_straddlers(seed):
 @settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), feats=st.booleans())
 def test_clipped_rasterizer_matches_its_reference(seed, feats):
-    from qg_dist.tiles.clip_raster import render_partial_clipped, render_partial_clipped_reference
+    from qg_dist.render.cpu import render_partial_cpu
+    from qg_dist.render.reference import render_partial_reference
 
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 150))
@@ -282,8 +283,8 @@ def test_clipped_rasterizer_matches_its_reference(seed, feats):
     hi = np.where(rng.uniform(size=3) < 0.3, np.inf, lo + rng.uniform(0.2, 1.5, 3))
     f = rng.normal(size=(n, 2)).astype(np.float32) if feats else None
     ids = rng.permutation(5 * n)[:n]
-    a = render_partial_clipped(scene, cam, clip=clip, box_lo=lo, box_hi=hi, features=f, ids=ids)
-    b = render_partial_clipped_reference(scene, cam, clip=clip, box_lo=lo, box_hi=hi, features=f, ids=ids)
+    a = render_partial_cpu(scene, cam, clip=clip, box_lo=lo, box_hi=hi, features=f, ids=ids)
+    b = render_partial_reference(scene, cam, clip=clip, box_lo=lo, box_hi=hi, features=f, ids=ids)
     assert np.array_equal(a.max_id, b.max_id)
     for name in ("color", "transmittance", "depth", "max_weight") + (("feature",) if feats else ()):
         assert np.allclose(getattr(a, name), getattr(b, name), atol=1e-6), name
@@ -331,8 +332,6 @@ def test_render_store_streams_tiles_and_culls(tmp_path):
 @settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1))
 def test_index_culling_never_drops_a_tile_that_draws_something(seed):
-    from qg_dist.tiles.tile_render import tile_index_footprint
-
     rng = np.random.default_rng(seed)
     scene = random_scene(rng, 600, log_scale=(-3.5, -1.5))
     tree, index, tiles = split_scene(scene, 60)
@@ -341,7 +340,7 @@ def test_index_culling_never_drops_a_tile_that_draws_something(seed):
     for t in tiles:
         tp = render_tile(t, cam)
         touched = tp is not None and bool(((tp.partial.transmittance < 1) | (tp.partial.max_id >= 0)).any())
-        rect = tile_index_footprint(tree, index, t.id, cam)
+        rect = tile_index_footprint(index, *clip_box(tree, t.id), t.id, cam)
         if touched:
             assert rect is not None
             p = paste(tp, 24, 32)
@@ -349,3 +348,24 @@ def test_index_culling_never_drops_a_tile_that_draws_something(seed):
             outside = np.ones_like(hit)
             outside[rect[1]:rect[3], rect[0]:rect[2]] = False
             assert not (hit & outside).any()
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), inside=st.booleans())
+def test_all_tile_footprints_at_once_equal_the_per_tile_ones(seed, inside):
+    """index_footprints (numpy over every tile, what a view's render and the Ray driver cull with) gives
+    each tile exactly tile_index_footprint's rect, including tiles straddling the near plane or behind."""
+    rng = np.random.default_rng(seed)
+    scene = random_scene(rng, 900, log_scale=(-3.5, -1.5))
+    tree, index, tiles = split_scene(scene, 70)
+    if inside:
+        cam = Camera.look_at("c", rng.uniform(-0.8, 0.8, 3), rng.uniform(-1, 1, 3) + [0, 0, 0.1], width=40, height=28)
+    else:
+        cam = outside_camera(rng, 36)
+    lo, hi = clip_boxes(tree)
+    got = index_footprints(index, lo, hi, cam)
+    assert got.shape == (tree.n_tiles, 4)
+    for t in range(tree.n_tiles):
+        ref = tile_index_footprint(index, *clip_box(tree, t), t, cam)
+        assert (tuple(got[t]) if got[t, 0] >= 0 else None) == ref, t
+        np.testing.assert_array_equal(np.c_[lo[t], hi[t]], np.c_[clip_box(tree, t)])

@@ -3,68 +3,79 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from qg_dist.config import Config, ViewsConfig, apply_overrides, load_config
+import numpy as np
+
+from qg_dist.config import Config, ViewsConfig, apply_overrides, load_config, parse_assignment
 from qg_dist.errors import QGInputError
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="TOML", help="config file (see configs/default.toml); flags override it")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", dest="set_values",
+                   help="set any config field, e.g. --set query.eta=2.0 --set ray.cache_tiles=4 (repeatable)")
 
 
 def resolve_config(args: argparse.Namespace, **sections: dict) -> Config:
-    """Config from --config, then every flag that was given (None means not given)."""
+    """Config from --config, then --set assignments, then every flag that was given (None: not given).
+    Every value is checked: a bad one is a one-line error naming the field and what it accepts."""
     cfg = load_config(getattr(args, "config", None))
-    given = {sec: {k: v for k, v in vals.items() if v is not None} for sec, vals in sections.items()}
-    return apply_overrides(cfg, {s: v for s, v in given.items() if v}, "command line")
+    sets: dict = {}
+    for item in getattr(args, "set_values", []) or []:
+        sec, key, value = parse_assignment(item)
+        sets.setdefault(sec, {})[key] = value
+    if sets:
+        cfg = apply_overrides(cfg, sets, "--set")
+    for sec, vals in sections.items():  # one flag at a time, so that an error names the flag
+        for key, value in vals.items():
+            if value is not None:
+                cfg = apply_overrides(cfg, {sec: {key: value}}, "--" + key.replace("_", "-"))
+    return cfg
 
 
-def looks_like_store(path: str) -> bool:
-    """Whether a SCENE argument names a tile store: a folder, a ``.zarr`` path, a URL, or a store."""
-    import os
-
-    from qg_dist.store.reader import is_tile_store
-
-    p = str(path)
-    return "://" in p or os.path.isdir(p) or p.rstrip("/").endswith(".zarr") or is_tile_store(p)
+def beside(scene_path: str, name: str) -> str | None:
+    """The file ``name`` next to a scene file or store (labels.npy, instances.json, cameras.json), if any."""
+    p = Path(str(scene_path).rstrip("/")).parent / name
+    return str(p) if p.is_file() else None
 
 
-def open_scene_or_store(path: str):
-    """A GaussianScene for a scene file, a TileStore for a store (one-line QGInputError when the store is
-    missing, incomplete, damaged or not a store)."""
-    if looks_like_store(path):
-        from qg_dist.store.reader import open_store
-
-        return open_store(path)
-    from qg_dist.scene.io import load_scene
-
-    return load_scene(path)
-
-
-def load_views(cameras_path: str | None, scene, views: ViewsConfig):
-    """Cameras from an Inria cameras.json, or views generated around the bounds of the scene (or of a
-    TileStore: from a strided sample read tile by tile)."""
+def load_views(cameras_path: str | None, source, views: ViewsConfig):
+    """Cameras from an Inria cameras.json, or views generated around the bounds of the source's centres
+    (a strided sample: bounded cost at any N, read tile by tile for a store)."""
     if cameras_path:
         from qg_dist.cameras.inria_json import read_cameras_json
 
         return read_cameras_json(cameras_path)
     from qg_dist.cameras.generate import generate_views
 
-    import numpy as np
-
     q = views.robust_bounds
-    from qg_dist.store.reader import TileStore
-
-    if isinstance(scene, TileStore):
-        from qg_dist.query.positions import StorePositions
-
-        sample = np.asarray(StorePositions(scene).sample(200_000), np.float64)
-    else:
-        step = max(1, len(scene) // 200_000)  # quantiles from a strided sample: bounded cost at any N
-        sample = np.asarray(scene.positions[::step], np.float64)
+    sample = np.asarray(source.positions.sample(200_000), np.float64)
     lo, hi = np.quantile(sample, q, axis=0), np.quantile(sample, 1.0 - q, axis=0)
     try:
         return generate_views(views.kind, lo, hi, views.count, width=views.width, height=views.height,
                               fov_deg=views.fov_deg, up=views.up)
     except ValueError as exc:
         raise QGInputError(None, f"cannot generate views: {exc}") from None
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def non_negative_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not np.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
-from qg_dist.cli.common import add_config_arg, load_views, resolve_config
+from qg_dist.cli.common import add_config_arg, beside, load_views, positive_int, resolve_config
 from qg_dist.errors import QGInputError
 
 
@@ -19,7 +18,7 @@ def add_query_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--instances", help="annotations: instances.json (default: beside the scene)")
     p.add_argument("--masks", help="masks: folder of <img_name>.png (or <query-slug>/<img_name>.png)")
     p.add_argument("--models", help="grounded-sam: local model folder (or QG_MODELS_DIR)")
-    p.add_argument("--views", type=int, help="use N evenly spaced query views (default: all non-held-out)")
+    p.add_argument("--views", type=positive_int, help="use N evenly spaced query views (default: all non-held-out)")
     p.add_argument("--image-scale", type=float, default=1.0, metavar="F",
                    help="render the query views at F times the cameras' resolution (e.g. 0.5 for speed)")
     p.add_argument("--multi", action="store_true", help="return every matching instance ('car' -> every car)")
@@ -32,16 +31,16 @@ def add_query_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mask-blobs", type=int, metavar="N")
     p.add_argument("--mask-seed", type=int, metavar="S")
     p.add_argument("--backend", choices=["cpu", "torch", "reference"], help="rasterizer backend")
-    p.add_argument("--executor", choices=["local", "ray"], default="local",
+    p.add_argument("--executor", choices=["local", "ray"],
                    help="local (in-process, default) or ray (tile actors; SCENE must be a tile store)")
     p.add_argument("--address", default=None, help="--executor ray: Ray address (auto, ray://HOST:10001, ...)")
-    p.add_argument("--tile-cache-mb", type=float, default=256, metavar="MB",
-                   help="STORE: most MB of loaded tiles kept between views (default 256; 0: none)")
+    p.add_argument("--tile-cache-mb", type=float, metavar="MB",
+                   help="STORE: most MB of loaded tiles, centres and labels kept between views (default 512; 0: none)")
     p.add_argument("--cache", metavar="DIR",
                    help="where rendered views and per-(query, view) candidates persist (default OUT/.qg-cache): "
                         "a killed job re-run with the same arguments resumes; other jobs pointing at the same "
                         "DIR start warm")
-    p.add_argument("--view-batch", type=int, default=8, metavar="N",
+    p.add_argument("--view-batch", type=int, metavar="N",
                    help="views rendered, segmented and persisted together (default 8): the unit of resume")
     p.add_argument("--no-cache", action="store_true", help="keep views and candidates in memory only")
     add_config_arg(p)
@@ -60,63 +59,51 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     b.set_defaults(run=run_batch_cmd)
 
 
-def _session(args):
-    from qg_dist.cli.common import open_scene_or_store
-    from qg_dist.query.session import QuerySession, default_beside, make_segmenter
-    from qg_dist.store.reader import TileStore
-
-    cfg = resolve_config(
+def query_config(args):
+    """The config of a query job: --config, --set, then the flags."""
+    return resolve_config(
         args,
         render={"backend": args.backend},
         query={"views": args.views, "cluster": args.cluster, "fusion": False if args.no_fusion else None,
                "completion": False if args.no_completion else None},
         segment={"segmenter": args.segmenter, "mask_dilate": args.mask_dilate, "mask_erode": args.mask_erode,
                  "mask_drop": args.mask_drop, "mask_blobs": args.mask_blobs, "mask_seed": args.mask_seed},
+        run={"executor": args.executor, "view_batch": args.view_batch, "tile_cache_mb": args.tile_cache_mb},
     )
-    if args.views is not None and args.views < 1:
-        raise QGInputError(None, f"--views must be >= 1, got {args.views}")
+
+
+def open_session(args):
+    """The QuerySession a qg query / qg batch / qg serve command line describes (everything checked first)."""
+    from qg_dist.run.cache import RunCache
+    from qg_dist.run.segmenters import SegmenterInputs, make_segmenter, segmenter_key
+    from qg_dist.run.session import QuerySession
+    from qg_dist.sources import open_source
+
+    cfg = query_config(args)
     if not 0 < args.image_scale <= 4:
         raise QGInputError(None, f"--image-scale must be in (0, 4], got {args.image_scale}")
-    if args.view_batch < 1:
-        raise QGInputError(None, f"--view-batch must be >= 1, got {args.view_batch}")
-    if args.tile_cache_mb < 0:
-        raise QGInputError(None, f"--tile-cache-mb must be >= 0, got {args.tile_cache_mb}")
-    scene = open_scene_or_store(args.scene)
-    is_store = isinstance(scene, TileStore)
-    beside = str(args.scene).rstrip("/")
-    cache = None
-    if is_store:
-        from qg_dist.tiles.cache import TileCache
-
-        cache = TileCache(scene, int(args.tile_cache_mb * (1 << 20)))
-    cams_path = args.cameras or default_beside(beside, "cameras.json")
-    cams = load_views(cams_path, scene, cfg.views)
+    source = open_source(args.scene, cache_bytes=int(cfg.run.tile_cache_mb * (1 << 20)))
+    if cfg.run.executor == "ray":
+        source.tile_store_url()  # refused now, before any work, for a scene that is not a store
+    cams = load_views(args.cameras or beside(args.scene, "cameras.json"), source, cfg.views)
     if args.image_scale != 1.0:
         cams = [c.scaled(args.image_scale) for c in cams]
-    labels = args.labels if is_store else (args.labels or default_beside(beside, "labels.npy"))
-    instances = args.instances or default_beside(beside, "instances.json")
-    seg = make_segmenter(cfg, scene, labels_path=labels, instances_path=instances,
-                         masks_dir=args.masks, models_dir=args.models, tile_cache=cache)
-    if args.executor == "ray" and not is_store:
-        raise QGInputError(args.scene, "--executor ray needs a tile store (qg tile SCENE --out STORE.zarr)")
+    inputs = SegmenterInputs(labels=args.labels, instances=args.instances or beside(args.scene, "instances.json"),
+                             masks_dir=args.masks, models_dir=args.models)
+    seg = make_segmenter(cfg, source, inputs)
     run_cache, seg_key = None, ""
     if not args.no_cache:
-        from qg_dist.query.checkpoint import RunCache, scene_identity, segmenter_identity
-
-        run_cache = RunCache(args.cache or Path(args.out) / ".qg-cache", scene_identity(args.scene, scene),
-                             backend=cfg.render.backend)
-        seg_key = segmenter_identity(cfg.segment, labels=labels, instances=instances, masks_dir=args.masks,
-                                     models_dir=args.models or os.environ.get("QG_MODELS_DIR"))
-    return QuerySession(scene, cams, cfg, seg, tile_cache=cache, executor=args.executor, address=args.address,
-                        run_cache=run_cache, seg_key=seg_key, view_batch=args.view_batch)
+        run_cache = RunCache(args.cache or Path(args.out) / ".qg-cache", source.identity(), backend=cfg.render.backend)
+        seg_key = segmenter_key(cfg, inputs, source)
+    return QuerySession(source, cams, cfg, seg, run_cache=run_cache, seg_key=seg_key, address=args.address)
 
 
 def _run(args, queries: list[str]) -> int:
-    from qg_dist.query.session import summary_lines
+    from qg_dist.run.session import summary_lines
 
     t0 = time.perf_counter()
-    session = _session(args)
-    results, rows = session.run_batch(queries, args.out, multi=args.multi)
+    with open_session(args) as session:
+        results, rows = session.run_batch(queries, args.out, multi=args.multi)
     for line in summary_lines(results):
         print(line)
     found = sum(1 for r in results if r.instances)

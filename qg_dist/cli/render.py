@@ -31,16 +31,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--every", type=int, default=1, metavar="K", help="render every K-th camera only")
     p.add_argument("--scale", type=float, default=1.0, help="resolution factor applied to every camera")
     p.add_argument("--contact-sheet", metavar="PNG", help="also write an overview sheet of all rendered views")
-    p.add_argument("--tile-cache-mb", type=float, default=256, metavar="MB",
-                   help="STORE: most MB of loaded tiles kept between views (default 256; 0: none; one view: none)")
+    p.add_argument("--tile-cache-mb", type=float, default=512, metavar="MB",
+                   help="STORE: most MB of loaded tiles kept between views (default 512; 0: none)")
     add_config_arg(p)
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from qg_dist.cli.common import open_scene_or_store
-    from qg_dist.render.api import render
-    from qg_dist.store.reader import TileStore
+    from qg_dist.sources import open_source
 
     cfg = resolve_config(args, render={"format": args.format, "backend": args.backend, "device": args.device})
     if args.every < 1:
@@ -49,32 +47,21 @@ def run(args: argparse.Namespace) -> int:
         raise QGInputError(None, f"--scale must be > 0, got {args.scale}")
     if args.tile_cache_mb < 0:
         raise QGInputError(None, f"--tile-cache-mb must be >= 0, got {args.tile_cache_mb}")
-    scene = open_scene_or_store(args.scene)
-    is_store = isinstance(scene, TileStore)
-    if is_store:
-        from qg_dist.render.types import RenderResult
-        from qg_dist.tiles.cache import TileCache
-        from qg_dist.tiles.tile_render import render_store
-
-        tiles_total = tiles_rendered = 0
-    cams = load_views(args.cameras, scene, cfg.views)[:: args.every]
+    source = open_source(args.scene, cache_bytes=int(args.tile_cache_mb * (1 << 20)))
+    cams = load_views(args.cameras, source, cfg.views)[:: args.every]
     if args.scale != 1.0:
         cams = [c.scaled(args.scale) for c in cams]
-    if is_store:  # one view reads each tile once: keep tiles between views only
-        cache = TileCache(scene, int(args.tile_cache_mb * (1 << 20)) if len(cams) > 1 else 0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     thumbs = []
+    device = cfg.render.device if cfg.render.backend == "torch" else None
+    stats: dict = {}
+    tiles_total = tiles_rendered = 0
     for cam in tqdm(cams, desc="render", unit="view"):
-        device = cfg.render.device if cfg.render.backend == "torch" else None
-        if is_store:
-            stats: dict = {}
-            part = render_store(scene, cam, backend=cfg.render.backend, device=device, cache=cache, stats=stats)
-            res = RenderResult.from_partial(part, cfg.render.background)
-            tiles_total += stats["tiles"]
-            tiles_rendered += stats["rendered"]
-        else:
-            res = render(scene, cam, backend=cfg.render.backend, background=cfg.render.background, device=device)
+        res = source.render(cam, backend=cfg.render.backend, device=device, background=cfg.render.background,
+                            stats=stats)
+        tiles_total += stats.get("tiles", 0)
+        tiles_rendered += stats.get("rendered", 0)
         if cfg.render.format == "png":
             save_png(out / f"{cam.name}.png", res.rgb)
         else:
@@ -85,10 +72,9 @@ def run(args: argparse.Namespace) -> int:
             thumbs.append(res.rgb)
     if args.contact_sheet:
         save_png(args.contact_sheet, contact_sheet(thumbs, [c.name for c in cams]))
-    n = scene.n_gaussians if is_store else len(scene)
     extra = ""
-    if is_store and tiles_total:
+    if tiles_total:
         extra = (f"; {tiles_rendered}/{tiles_total} tile renders, {1 - tiles_rendered / tiles_total:.1%} culled, "
-                 f"{cache.misses} tile reads")
-    print(f"rendered {len(cams)} view(s) of {n:,} Gaussians to {out}/ ({cfg.render.format}{extra})")
+                 f"{stats['tile_reads']} tile reads")
+    print(f"rendered {len(cams)} view(s) of {len(source):,} Gaussians to {out}/ ({cfg.render.format}{extra})")
     return 0

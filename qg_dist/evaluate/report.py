@@ -12,7 +12,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from qg_dist.errors import QGInputError
-from qg_dist.evaluate.metrics import iou_2d, iou_3d, visibility_weights
+from qg_dist.evaluate.metrics import iou_2d, iou_3d
 from qg_dist.query.views import is_held_out
 from qg_dist.segment.annotations import match_instances
 from qg_dist.util.atomic import atomic_path
@@ -35,31 +35,21 @@ def predictions_by_query(results_path: str | os.PathLike) -> dict[str, np.ndarra
     return {q: np.unique(np.concatenate(out[q])) if out.get(q) else np.empty(0, np.int64) for q in queries}
 
 
-def evaluate(scene, labels, instances, cams, preds: dict[str, np.ndarray], *, queries: list[str] | None = None,
+def evaluate(source, instances, cams, preds: dict[str, np.ndarray], *, queries: list[str] | None = None,
              holdout_every: int = 8, backend: str = "cpu", weighted: bool = True,
              progress: bool = True) -> list[dict]:
-    """Metric rows per query. ``scene``: a GaussianScene with ``labels`` [N], or a TileStore imported with
-    labels (``labels`` None: read from its tiles); on a store the visibility-weighted 3D IoU is NaN (it needs
-    per-Gaussian weight sums, which the sort-last path does not produce)."""
-    from qg_dist.store.reader import TileStore
-
+    """Metric rows per query on a labelled scene source (``source.labelled``); the visibility-weighted 3D
+    IoU is NaN where the source gives no per-Gaussian blend weights (a store)."""
     queries = list(preds) if queries is None else queries
     held = [c for i, c in enumerate(cams) if is_held_out(i, holdout_every)] or list(cams)
-    sets = [match_instances(instances, q) for q in queries]
-    if isinstance(scene, TileStore):
-        from qg_dist.store.gather import ids_with_labels
-
-        gts = ids_with_labels(scene, sets)
-        weighted = False
-    else:
-        gts = [np.flatnonzero(np.isin(labels, np.asarray(ids, np.int32))) for ids in sets]
+    gts = source.ground_truth([match_instances(instances, q) for q in queries])
     pairs = [(g, preds.get(q, np.empty(0, np.int64))) for q, g in zip(queries, gts)]
-    px = iou_2d(scene, held, pairs, backend=backend, progress=progress)
-    vis = visibility_weights(scene, cams, backend=backend, progress=progress) if weighted else None
+    px = iou_2d(source, held, pairs, backend=backend, progress=progress)
+    vis = source.visibility(cams, backend=backend, progress=progress) if weighted else None
     rows = []
     for q, (g, p), c in zip(queries, pairs, px):
         rows.append({"query": q, "gt_gaussians": len(g), "pred_gaussians": len(p), "iou_2d": c.iou,
-                     "iou_3d": iou_3d(g, p), "iou_3d_weighted": iou_3d(g, p, vis) if weighted else math.nan,
+                     "iou_3d": iou_3d(g, p), "iou_3d_weighted": iou_3d(g, p, vis) if vis is not None else math.nan,
                      "heldout_views": len(held)})
     return rows
 

@@ -26,22 +26,37 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from qg_dist.config import QueryConfig
 from qg_dist.query.dbscan import dbscan
 from qg_dist.query.knn import kth_neighbour_distance
 
 
+KNN_SAMPLE = 20000  # points sampled for a k-NN distance quantile
+SEED = 0  # of every sample
+
+
 @dataclass(frozen=True)
 class ClusterParams:
-    knn_k: int = 8
-    eps_quantile: float = 0.9
-    min_samples: int = 9
-    split_factor: float = 0.5
-    min_sub_fraction: float = 0.1
-    strict_quantile: float = 0.85
-    strict_min_samples: int = 9
-    view_quorum: float = 0.5
-    sample: int = 20000
-    seed: int = 0
+    """The clustering fields of a QueryConfig (documented and checked there), with the sampling constants."""
+
+    knn_k: int
+    eps_quantile: float
+    min_samples: int
+    split_factor: float
+    min_sub_fraction: float
+    strict_quantile: float
+    strict_min_samples: int
+    view_quorum: float
+    sample: int = KNN_SAMPLE
+    seed: int = SEED
+
+    @classmethod
+    def of(cls, q: QueryConfig | None = None) -> "ClusterParams":
+        q = QueryConfig() if q is None else q
+        return cls(knn_k=q.knn_k, eps_quantile=q.eps_quantile, min_samples=q.min_samples,
+                   split_factor=q.split_factor, min_sub_fraction=q.min_sub_fraction,
+                   strict_quantile=q.strict_quantile, strict_min_samples=q.strict_min_samples,
+                   view_quorum=q.view_quorum)
 
 
 @dataclass
@@ -114,10 +129,12 @@ def _tighten(points: np.ndarray, c1: np.ndarray, eps1: float, p: ClusterParams, 
     return c3
 
 
-def multi_stage(points: np.ndarray, params: ClusterParams = ClusterParams(), *,
+def multi_stage(points: np.ndarray, params: ClusterParams | None = None, *,
                 view_hits: list[np.ndarray] | None = None) -> tuple[np.ndarray, ClusterTrace]:
     """Indices into ``points`` [n, 3] of the retrieved instance, and the per-phase trace.
-    ``view_hits``: per view, indices of the points it lifted (phase 1 then needs a view quorum)."""
+    ``view_hits``: per view, indices of the points it lifted (phase 1 then needs a view quorum).
+    ``params`` default: the QueryConfig defaults."""
+    params = ClusterParams.of() if params is None else params
     trace = ClusterTrace()
     pts = np.asarray(points, np.float64)
     if len(pts) <= params.min_samples:
@@ -133,10 +150,11 @@ def multi_stage(points: np.ndarray, params: ClusterParams = ClusterParams(), *,
     return _tighten(pts, c1, eps1, params, trace), trace
 
 
-def multi_stage_all(points: np.ndarray, params: ClusterParams = ClusterParams(), *, min_size: int = 20,
+def multi_stage_all(points: np.ndarray, params: ClusterParams | None = None, *, min_size: int = 20,
                     min_fraction: float = 0.02) -> list[np.ndarray]:
     """Multi-instance variant: every phase-1 cluster with >= max(min_size, min_fraction * n) points is
     tightened on its own (phases 2-3); returned largest first."""
+    params = ClusterParams.of() if params is None else params
     pts = np.asarray(points, np.float64)
     if len(pts) <= params.min_samples:
         return [np.arange(len(pts))] if len(pts) else []

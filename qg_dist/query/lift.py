@@ -13,14 +13,6 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def lift_mask(max_id: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """P_v: sorted unique ids [m] int64 of the Gaussians winning the mask's pixels (max_id -1 ignored)."""
-    if max_id.shape != mask.shape:
-        raise ValueError(f"mask shape {mask.shape} differs from the max-weight map's {max_id.shape}")
-    ids = max_id[mask]
-    return np.unique(ids[ids >= 0]).astype(np.int64)
-
-
 @dataclass
 class Votes:
     ids: np.ndarray  # [k] int64 sorted unique Gaussian ids that won any pixel of the view

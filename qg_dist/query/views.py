@@ -1,11 +1,10 @@
-"""Query views: which cameras are used, and their renders (image + max-weight map), made once per batch."""
+"""Query views: which cameras are used, and a rendered view (image + max-weight map), made once per batch."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
-from tqdm import tqdm
 
 from qg_dist.cameras.model import Camera
 
@@ -17,8 +16,10 @@ class RenderedView:
     rgb: np.ndarray  # [H, W, 3] float32
     max_id: np.ndarray  # [H, W] int64 (input vertex order, -1 none)
     max_weight: np.ndarray  # [H, W] float32
-    feature: np.ndarray | None = None  # [H, W, S] label channels carried by the render pass (then dropped)
-    alpha: np.ndarray | None = None  # [H, W] with feature
+    # [S, H, W] bool: the coverage masks of channels carried by the render pass (qg_dist.render.channels),
+    # handed to the segmenter that asked for them and then dropped
+    channel_masks: np.ndarray | None = None
+    _pixel_ids: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def name(self) -> str:
@@ -27,11 +28,9 @@ class RenderedView:
     def pixel_ids(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(unique ids [k], valid pixel flat indices [m], inverse [m] into ids), computed once per view and
         shared by every query of a batch (the per-query vote count is then a bincount, no sort)."""
-        cache = getattr(self, "_pixel_ids", None)
-        if cache is None:
-            cache = unique_inverse(self.max_id.ravel())
-            self._pixel_ids = cache
-        return cache
+        if self._pixel_ids is None:
+            self._pixel_ids = unique_inverse(self.max_id.ravel())
+        return self._pixel_ids
 
 
 def unique_inverse(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -65,27 +64,3 @@ def query_view_indices(n_cameras: int, *, holdout_every: int = 8, limit: int = 0
     if limit and limit < len(idx):
         idx = [idx[int(k)] for k in np.linspace(0, len(idx) - 1, limit).round().astype(int)]
     return idx
-
-
-def render_views(scene, cams: list[Camera], indices: list[int], *, backend: str = "cpu",
-                 progress: bool = True, cache=None, features=None) -> list[RenderedView]:
-    """Render the query views of a GaussianScene, or of a TileStore through sort-last tile rendering
-    (``cache``: a qg_dist.tiles.cache.TileCache shared with later label renders; ids = input vertex ids;
-    ``features``: channels blended in the same pass, kept as view.feature / view.alpha: [N, S] for a scene,
-    ``features(tile) -> [rows, S]`` for a store)."""
-    from qg_dist.render.api import render
-    from qg_dist.store.reader import TileStore
-
-    out = []
-    for i in tqdm(indices, desc="render views", unit="view", disable=not progress):
-        if isinstance(scene, TileStore):
-            from qg_dist.render.types import RenderResult
-            from qg_dist.tiles.tile_render import render_store
-
-            r = RenderResult.from_partial(render_store(scene, cams[i], backend=backend, cache=cache,
-                                                       features=features))
-        else:
-            r = render(scene, cams[i], backend=backend, features=features)
-        feat = r.feature if features is not None else None
-        out.append(RenderedView(i, cams[i], r.rgb, r.max_id, r.max_weight, feat, r.alpha if feat is not None else None))
-    return out

@@ -1,6 +1,7 @@
 """The numba CPU rasterizer (the default backend): same answer as :mod:`qg_dist.render.reference`, fast.
 
-Pipeline for one view, every stage a numba kernel parallel over Gaussians or tiles:
+Pipeline for one view, every stage a numba kernel parallel over Gaussians or screen bins (16x16-pixel
+blocks; "tile" in this package means a kd-tree tile of a store):
 
 1. ``prepare`` (once per scene, reusable as a :class:`PreparedScene`): float64 3D covariances,
    opacities and each Gaussian's largest scale.
@@ -11,18 +12,18 @@ Pipeline for one view, every stage a numba kernel parallel over Gaussians or til
 4. ``project`` (input order, so scene arrays stream): EWA covariance, conic, radius, SH colour and the
    splat's pixel rect: the 3-sigma box clipped to the bounding box of the ellipse where
    ``alpha >= 1/255`` can hold (nothing outside it can be blended, so the clip changes no pixel); one
-   80-byte record per splat (conic float64, the rest float32). The 16x16 px tiles its support meets are
-   found here, once (exact min of the quadratic form over each tile's part of the rect), kept as a bit
-   mask, and counted per (input chunk, depth chunk, tile).
+   80-byte record per splat (conic float64, the rest float32). The 16x16 px bins its support meets are
+   found here, once (exact min of the quadratic form over each bin's part of the rect), kept as a bit
+   mask, and counted per (input chunk, depth chunk, bin).
 5. ``bin``: prefix sums of those counts, then each depth chunk fills its own slots walking its splats
-   front to back: every tile list is in depth order with no per-pair sort.
-6. ``blend``: tiles in parallel (largest lists first, round robin over chunks); per tile the splats are
+   front to back: every bin list is in depth order with no per-pair sort.
+6. ``blend``: bins in parallel (largest lists first, round robin over chunks); per bin the splats are
    walked front to back, each over the rows of its rect that meet its ellipse; a row is one branch-free
    loop over 4, 8 or 16 lanes (``_blend_row``: pixels outside the rect, outside the ellipse or already done
    are masked, not branched on), which LLVM vectorises: ~40% less blend time than a scalar loop over the
-   row's exact span. The tile stops once all its pixels are done.
+   row's exact span. The bin stops once all its pixels are done.
 
-Memory: O(N) per-Gaussian arrays, O(pairs) int32 tile lists and the output images; per thread one tile of
+Memory: O(N) per-Gaussian arrays, O(pairs) int32 bin lists and the output images; per thread one bin of
 state (a flat float64 array of 11 x 256 slots, plus 256 x F feature sums when F > 1). Never N x pixels. Precision: geometry, sort keys and conics float64, the rest of a splat record
 float32 (its centre relative to its rect corner), per-pixel arithmetic float64.
 """
@@ -37,12 +38,13 @@ import numpy as np
 from numba import njit, prange
 
 from qg_dist.cameras.model import Camera
+from qg_dist.render.reference import pixel_ray_geometry
 from qg_dist.render.project import ALPHA_MAX, ALPHA_MIN, DILATION, FOV_CLAMP, T_MIN, Z_NEAR
 from qg_dist.render.sh import SH_C0, SH_C1, SH_C2, SH_C3
 from qg_dist.render.types import RenderPartial
 from qg_dist.scene.model import GaussianScene
 
-TILE = 16
+BIN = 16
 _NREC = 20  # float32 slots per splat record (80 bytes)
 # record slots: the conic as float64 (the quadratic form cancels badly in float32 for long thin splats),
 # read through a float64 view of the record; the rest float32
@@ -61,6 +63,8 @@ class PreparedScene:
     scene's own positions and SH (not copied when already contiguous float32). ``render_partial(prepare(
     scene), cam)`` equals ``render_partial(scene, cam)``; the scene must not change while prepared.
     """
+
+    BYTES_PER_ROW = 72  # cov3d 48 + opacity, max_scale and pmin 8 each (what __init__ allocates)
 
     def __init__(self, scene: GaussianScene):
         self.scene = scene
@@ -332,14 +336,14 @@ def _quad_min_rect(A, B, C, xa, xb, ya, yb):
 
 
 @njit(cache=True)
-def _hits_tile(rec, rec64, k, tx, ty):
-    """Whether splat k's support can reach a pixel centre of tile (tx, ty) (conservative)."""
+def _hits_bin(rec, rec64, k, tx, ty):
+    """Whether splat k's support can reach a pixel centre of bin (tx, ty) (conservative)."""
     x0 = np.float64(rec[k, _X0])
     y0 = np.float64(rec[k, _Y0])
-    pxa = max(x0, tx * TILE)
-    pxb = min(np.float64(rec[k, _X1]), tx * TILE + TILE - 1.0)
-    pya = max(y0, ty * TILE)
-    pyb = min(np.float64(rec[k, _Y1]), ty * TILE + TILE - 1.0)
+    pxa = max(x0, tx * BIN)
+    pxb = min(np.float64(rec[k, _X1]), tx * BIN + BIN - 1.0)
+    pya = max(y0, ty * BIN)
+    pyb = min(np.float64(rec[k, _Y1]), ty * BIN + BIN - 1.0)
     uo = np.float64(rec[k, _UO])
     vo = np.float64(rec[k, _VO])
     kq = -2.0 * np.float64(rec[k, _PMIN])
@@ -349,31 +353,31 @@ def _hits_tile(rec, rec64, k, tx, ty):
     return q <= kq
 
 
-_MASK_TILES = 63  # boxes of up to this many tiles keep their hit set as a bit mask
+_MASK_BINS = 63  # boxes of up to this many bins keep their hit set as a bit mask
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def _project(vis, rank, pos, cov, opac, pmins, sh, degree, cam, ntx, nty, nch, rec, tinfo):
-    """Records rec[j] for Gaussians vis[j] (input order), each splat's tile box and tile-hit mask in tinfo[j],
-    and counts[c, d, tile]: hits from input chunk c among the splats of depth chunk d."""
+def _project(vis, rank, pos, cov, opac, pmins, sh, degree, cam, ntx, nty, nch, rec, binfo):
+    """Records rec[j] for Gaussians vis[j] (input order), each splat's bin box and bin-hit mask in binfo[j],
+    and counts[c, d, bin]: hits from input chunk c among the splats of depth chunk d."""
     m = vis.shape[0]
-    ntiles = ntx * nty
+    nbins = ntx * nty
     step = (m + nch - 1) // nch
-    counts = np.zeros((nch, nch, ntiles), np.int32)
+    counts = np.zeros((nch, nch, nbins), np.int32)
     rec64 = rec.view(np.float64)
     for c in prange(nch):
         for j in range(c * step, min(m, (c + 1) * step)):
             if not _splat(j, vis[j], pos, cov, opac, pmins, sh, degree, cam, rec, rec64):
-                tinfo[j, 0] = -1
+                binfo[j, 0] = -1
                 continue
             d = rank[j] // step
-            tx0 = int(rec[j, _X0]) // TILE
-            tx1 = int(rec[j, _X1]) // TILE
-            ty0 = int(rec[j, _Y0]) // TILE
-            ty1 = int(rec[j, _Y1]) // TILE
+            tx0 = int(rec[j, _X0]) // BIN
+            tx1 = int(rec[j, _X1]) // BIN
+            ty0 = int(rec[j, _Y0]) // BIN
+            ty1 = int(rec[j, _Y1]) // BIN
             tw = tx1 - tx0 + 1
             th = ty1 - ty0 + 1
-            tinfo[j, 0] = tx0 | (ty0 << 16) | (tw << 32) | (th << 48)
+            binfo[j, 0] = tx0 | (ty0 << 16) | (tw << 32) | (th << 48)
             mask = 0
             if tw * th == 1:
                 mask = 1
@@ -382,66 +386,66 @@ def _project(vis, rank, pos, cov, opac, pmins, sh, degree, cam, ntx, nty, nch, r
                 b = 0
                 for ty in range(ty0, ty1 + 1):
                     for tx in range(tx0, tx1 + 1):
-                        if _hits_tile(rec, rec64, j, tx, ty):
+                        if _hits_bin(rec, rec64, j, tx, ty):
                             counts[c, d, ty * ntx + tx] += 1
-                            if b < _MASK_TILES:
+                            if b < _MASK_BINS:
                                 mask |= 1 << b
                         b += 1
-            tinfo[j, 1] = mask
+            binfo[j, 1] = mask
     return counts
 
 
 @njit(cache=True)
 def _offsets(counts):
-    """tile_ptr [ntiles + 1] and the first slot of each depth chunk in each tile, [nch, ntiles]."""
+    """bin_ptr [nbins + 1] and the first slot of each depth chunk in each bin, [nch, nbins]."""
     nch = counts.shape[0]
-    ntiles = counts.shape[2]
-    tile_ptr = np.zeros(ntiles + 1, np.int64)
-    start = np.zeros((nch, ntiles), np.int64)
+    nbins = counts.shape[2]
+    bin_ptr = np.zeros(nbins + 1, np.int64)
+    start = np.zeros((nch, nbins), np.int64)
     run = 0
-    for t in range(ntiles):
-        tile_ptr[t] = run
+    for t in range(nbins):
+        bin_ptr[t] = run
         for d in range(nch):
             start[d, t] = run
             for c in range(nch):
                 run += counts[c, d, t]
-    tile_ptr[ntiles] = run
-    return tile_ptr, start
+    bin_ptr[nbins] = run
+    return bin_ptr, start
 
 
 @njit(parallel=True, cache=True)
-def _fill(perm, rec, tinfo, start, ntx, npairs):
+def _fill(perm, rec, binfo, start, ntx, npairs):
     """Tile lists in depth order: each depth chunk fills its own slots, walking its splats front to back."""
     m = perm.shape[0]
     nch = start.shape[0]
     step = (m + nch - 1) // nch
-    tile_list = np.empty(npairs, np.int32)
+    bin_list = np.empty(npairs, np.int32)
     rec64 = rec.view(np.float64)
     for d in prange(nch):
         cur = start[d].copy()
         for k in range(d * step, min(m, (d + 1) * step)):
             j = perm[k]
-            w0 = tinfo[j, 0]
+            w0 = binfo[j, 0]
             if w0 < 0:
                 continue
             tx0 = w0 & 0xFFFF
             ty0 = (w0 >> 16) & 0xFFFF
             tw = (w0 >> 32) & 0xFFFF
             th = (w0 >> 48) & 0xFFFF
-            mask = tinfo[j, 1]
+            mask = binfo[j, 1]
             b = 0
             for ty in range(ty0, ty0 + th):
                 for tx in range(tx0, tx0 + tw):
-                    if b < _MASK_TILES:
+                    if b < _MASK_BINS:
                         hit = (mask >> b) & 1
                     else:
-                        hit = 1 if _hits_tile(rec, rec64, j, tx, ty) else 0
+                        hit = 1 if _hits_bin(rec, rec64, j, tx, ty) else 0
                     if hit:
                         t = ty * ntx + tx
-                        tile_list[cur[t]] = j
+                        bin_list[cur[t]] = j
                         cur[t] += 1
                     b += 1
-    return tile_list
+    return bin_list
 
 
 @njit(parallel=True, cache=True)
@@ -465,12 +469,12 @@ def _exp_neg(x):
     return (1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0))))) * _POW2_EIGHTHS[m & 511]
 
 
-_BLEND_CHUNKS = 64  # tile groups handed to the threads
+_BLEND_CHUNKS = 64  # bin groups handed to the threads
 _BATCH = 128  # records copied to a local buffer at a time (independent loads overlap; the blend then hits L1)
 
 
-_NPX = TILE * TILE
-# per-tile pixel state, one flat float64 array S[slot * 256 + p] per thread: one base pointer and constant
+_NPX = BIN * BIN
+# per-bin pixel state, one flat float64 array S[slot * 256 + p] per thread: one base pointer and constant
 # slot offsets, so the row loops below vectorise with no alias checks
 _S_T, _S_R, _S_G, _S_B, _S_D, _S_MW, _S_MI, _S_DONE, _S_W, _S_IN, _S_F0 = range(11)
 _S_NSLOT = 11  # _S_F0: the feature sums when there is exactly one channel (else a pixel-major array)
@@ -480,15 +484,15 @@ _S_NSLOT = 11  # _S_F0: the feature sums when there is exactly one channel (else
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kkf, f0):
-    """Splat over tile row ``ly``: the pixels in [lx0, lx1] whose slot _S_IN is non-zero take part. One
+    """Splat over bin row ``ly``: the pixels in [lx0, lx1] whose slot _S_IN is non-zero take part. One
     branch-free loop over a window of 4, 8 or 16 lanes covering [lx0, lx1] (a third of the rows span <= 8
     pixels: 20% less blend time than always 16), which LLVM vectorises. The weights land in slot _S_W (over
     the window), and with ``f0`` (one feature channel's value; None: no such channel, a separate compiled
     version) w f0 in slot _S_F0. Returns (blends, pixels ended)."""
     span = lx1 - lx0 + 1
     width = 4 if span <= 4 else (8 if span <= 8 else 16)
-    x0 = min(lx0, TILE - width) & (TILE - 1)  # the window [x0, x0 + width) covers [lx0, lx1]
-    row = (ly & (TILE - 1)) * TILE  # provably in [0, 240]: no negative-index wraparound, consecutive lanes
+    x0 = min(lx0, BIN - width) & (BIN - 1)  # the window [x0, x0 + width) covers [lx0, lx1]
+    row = (ly & (BIN - 1)) * BIN  # provably in [0, 240]: no negative-index wraparound, consecutive lanes
     nb = 0
     ns = 0
     for k in range(width):
@@ -528,7 +532,7 @@ def _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kk
 def _clip_row(S, zc, gi0, gj, geo, lo, hi):
     """Slot _S_IN of a clipped splat's row: 1 where its depth point on the pixel's ray lies in [lo, hi)
     (gi0, gj: the image coordinates of the row's first pixel)."""
-    for lx in range(TILE):
+    for lx in range(BIN):
         gi = gi0 + lx
         inside = True
         for c3 in range(3):
@@ -537,58 +541,100 @@ def _clip_row(S, zc, gi0, gj, geo, lo, hi):
         S[_S_IN * _NPX + lx] = 1.0 if inside else 0.0
 
 
+@njit(cache=True)
+def _reset_bin(S, fe):
+    """The pixel state of an empty bin: T = 1, nothing blended, every pixel live, no max-weight id."""
+    for p in range(_NPX):
+        S[_S_T * _NPX + p] = 1.0
+        S[_S_MI * _NPX + p] = -1.0
+    for p in range(_NPX):
+        S[_S_R * _NPX + p] = 0.0
+        S[_S_G * _NPX + p] = 0.0
+        S[_S_B * _NPX + p] = 0.0
+        S[_S_D * _NPX + p] = 0.0
+        S[_S_MW * _NPX + p] = 0.0
+        S[_S_DONE * _NPX + p] = 0.0
+    for lx in range(BIN):
+        S[_S_IN * _NPX + lx] = 1.0
+    fe[:] = 0.0
+    for p in range(_NPX):
+        S[_S_F0 * _NPX + p] = 0.0
+
+
+@njit(cache=True)
+def _splat_features(feat, kk, fbuf, fnz):
+    """Record kk's channels into fbuf and the indices of its non-zero ones into fnz; returns their count."""
+    nnz = 0
+    for f in range(feat.shape[1]):
+        fbuf[f] = feat[kk, f]
+        if fbuf[f] != 0.0:
+            fnz[nnz] = f
+            nnz += 1
+    return nnz
+
+
+@njit(cache=True)
+def _write_bin(S, fe, ids_sorted, bx, by, tw, th, out_color, out_T, out_depth, out_mw, out_mi, out_feat):
+    """A finished bin's pixels into the output images (max-weight record rows mapped to ids)."""
+    nf = out_feat.shape[2]
+    for ly in range(th):
+        for lx in range(tw):
+            p = ly * BIN + lx
+            yy = by + ly
+            xx = bx + lx
+            out_T[yy, xx] = S[_S_T * _NPX + p]
+            out_color[yy, xx, 0] = S[_S_R * _NPX + p]
+            out_color[yy, xx, 1] = S[_S_G * _NPX + p]
+            out_color[yy, xx, 2] = S[_S_B * _NPX + p]
+            out_depth[yy, xx] = S[_S_D * _NPX + p]
+            out_mw[yy, xx] = S[_S_MW * _NPX + p]
+            mip = int(S[_S_MI * _NPX + p])
+            out_mi[yy, xx] = ids_sorted[mip] if mip >= 0 else -1
+            if nf == 1:
+                out_feat[yy, xx, 0] = S[_S_F0 * _NPX + p]
+            else:
+                for f in range(nf):
+                    out_feat[yy, xx, f] = fe[p, f]
+
+
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
-def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nch,
+def _blend(rec, feat, ids_sorted, bin_ptr, bin_list, bin_order, ntx, W, H, nch,
            out_color, out_T, out_depth, out_mw, out_mi, out_feat, stats, pair_w, clipf, z64, geo, lo, hi):
-    """pair_w: [pairs] float64 zeros to receive each (tile, splat) pair's summed blend weight, or [0].
+    """pair_w: [pairs] float64 zeros to receive each (bin, splat) pair's summed blend weight, or [0].
     clipf: [m] uint8 per record row, or [0] for no clipping: a flagged splat contributes at pixel (i, j) only
     where the point at its depth ``z64`` on the pixel's ray, z (geo[2] + i geo[0] + j geo[1]) + geo[3],
-    lies in [lo, hi) (qg_dist/tiles/clip_raster.py)."""
-    ntiles = tile_order.shape[0]
+    lies in [lo, hi) (sort-last cells, qg_dist/sortlast/render.py)."""
+    nbins = bin_order.shape[0]
     any_clip = clipf.shape[0] > 0
     want_w = pair_w.shape[0] > 0
     nf = feat.shape[1]
-    for c in prange(nch):  # chunk c takes tiles c, c + nch, ... of the largest-first order
+    for c in prange(nch):  # chunk c takes bins c, c + nch, ... of the largest-first order
         S = np.empty(_S_NSLOT * _NPX)
-        fe = np.empty((_NPX, nf))  # the tile's feature sums, pixel-major: one splat's channels are contiguous
+        fe = np.empty((_NPX, nf))  # the bin's feature sums, pixel-major: one splat's channels are contiguous
         fbuf = np.empty(max(nf, 1))
         fnz = np.empty(max(nf, 1), np.int64)  # the splat's non-zero channels
         buf = np.empty((_BATCH, _NREC), np.float32)
         buf64 = buf.view(np.float64)
-        for q in range(c, ntiles, nch):
-            tile = tile_order[q]
-            ty = tile // ntx
-            tx = tile - ty * ntx
-            bx = tx * TILE
-            by = ty * TILE
-            tw = min(TILE, W - bx)
-            th = min(TILE, H - by)
-            for p in range(_NPX):
-                S[_S_T * _NPX + p] = 1.0
-                S[_S_MI * _NPX + p] = -1.0
-            for p in range(_NPX):
-                S[_S_R * _NPX + p] = 0.0
-                S[_S_G * _NPX + p] = 0.0
-                S[_S_B * _NPX + p] = 0.0
-                S[_S_D * _NPX + p] = 0.0
-                S[_S_MW * _NPX + p] = 0.0
-                S[_S_DONE * _NPX + p] = 0.0
-            for lx in range(TILE):
-                S[_S_IN * _NPX + lx] = 1.0
-            fe[:] = 0.0
-            for p in range(_NPX):
-                S[_S_F0 * _NPX + p] = 0.0
+        for q in range(c, nbins, nch):
+            bi = bin_order[q]
+            ty = bi // ntx
+            tx = bi - ty * ntx
+            bx = tx * BIN
+            by = ty * BIN
+            tw = min(BIN, W - bx)
+            th = min(BIN, H - by)
+            _reset_bin(S, fe)
             n_live = tw * th
             n_eval = 0
             n_blend = 0
-            g0 = tile_ptr[tile]
-            g1 = tile_ptr[tile + 1]
+            g0 = bin_ptr[bi]
+            g1 = bin_ptr[bi + 1]
             for gb in range(g0, g1, _BATCH):
                 if n_live == 0:
                     break
                 ge = min(g1, gb + _BATCH)
                 for g in range(gb, ge):
-                    kk = tile_list[g]
+                    kk = bin_list[g]
                     for s in range(_NREC):
                         buf[g - gb, s] = rec[kk, s]
                 for g in range(gb, ge):
@@ -614,14 +660,9 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                     offy = by - gy0 + 0.5 - np.float64(buf[b, _VO])
                     kq = -2.0 * pmin * (1.0 + 1e-5) + 1e-5
                     dsc0 = cb * cb - ca * cc
-                    kk = tile_list[g]
+                    kk = bin_list[g]
                     kkf = np.float64(kk)
-                    nnz = 0
-                    for f in range(nf):
-                        fbuf[f] = feat[kk, f]
-                        if fbuf[f] != 0.0:
-                            fnz[nnz] = f
-                            nnz += 1
+                    nnz = _splat_features(feat, kk, fbuf, fnz)
                     clipped = any_clip and clipf[kk] != 0
                     zc = z64[kk] if clipped else 0.0
                     wsum = 0.0
@@ -631,7 +672,7 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                             continue
                         hyy = -0.5 * cc * dy * dy
                         hxy = cb * dy
-                        row = (ly & (TILE - 1)) * TILE  # non-negative for numba: the loops below vectorise
+                        row = (ly & (BIN - 1)) * BIN  # non-negative for numba: the loops below vectorise
                         n_eval += lx1 - lx0 + 1
                         if clipped:
                             _clip_row(S, zc, np.float64(bx), np.float64(by + ly), geo, lo, hi)
@@ -642,7 +683,7 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                             nb_row, ns_row = _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z,
                                                     kkf, None)
                         if clipped:
-                            for lx in range(TILE):
+                            for lx in range(BIN):
                                 S[_S_IN * _NPX + lx] = 1.0
                         n_blend += nb_row
                         n_live -= ns_row
@@ -659,26 +700,9 @@ def _blend(rec, feat, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, nc
                                             fe[row + lx, f] += w * fbuf[f]
                     if want_w:
                         pair_w[g] = wsum
-            stats[tile, 0] = n_eval
-            stats[tile, 1] = n_blend
-            for ly in range(th):
-                for lx in range(tw):
-                    p = ly * TILE + lx
-                    yy = by + ly
-                    xx = bx + lx
-                    out_T[yy, xx] = S[_S_T * _NPX + p]
-                    out_color[yy, xx, 0] = S[_S_R * _NPX + p]
-                    out_color[yy, xx, 1] = S[_S_G * _NPX + p]
-                    out_color[yy, xx, 2] = S[_S_B * _NPX + p]
-                    out_depth[yy, xx] = S[_S_D * _NPX + p]
-                    out_mw[yy, xx] = S[_S_MW * _NPX + p]
-                    mip = int(S[_S_MI * _NPX + p])
-                    out_mi[yy, xx] = ids_sorted[mip] if mip >= 0 else -1
-                    if nf == 1:
-                        out_feat[yy, xx, 0] = S[_S_F0 * _NPX + p]
-                    else:
-                        for f in range(nf):
-                            out_feat[yy, xx, f] = fe[p, f]
+            stats[bi, 0] = n_eval
+            stats[bi, 1] = n_blend
+            _write_bin(S, fe, ids_sorted, bx, by, tw, th, out_color, out_T, out_depth, out_mw, out_mi, out_feat)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -716,16 +740,6 @@ def gaussian_weight_sums_cpu(scene: GaussianScene | PreparedScene, cam: Camera) 
     return _render(scene, cam, None, None, None, True)[1]
 
 
-def pixel_ray_geometry(cam: Camera) -> np.ndarray:
-    """[4, 3] (A, B, C0, D): the world point at view depth z on pixel (i, j)'s ray (through the pixel centre
-    i + 0.5, j + 0.5) is z (C0 + i A + j B) + D, with D = -R^T t the camera centre."""
-    Rt = np.asarray(cam.R, np.float64).T
-    a = Rt[:, 0] / cam.fx
-    b = Rt[:, 1] / cam.fy
-    c0 = Rt @ np.array([(0.5 - cam.ppx) / cam.fx, (0.5 - cam.ppy) / cam.fy, 1.0])
-    return np.stack([a, b, c0, -Rt @ np.asarray(cam.t, np.float64)])
-
-
 def _render(scene, cam, features, ids, timings, want_weights, clip=None, box_lo=None, box_hi=None):
     clock = time.perf_counter
     t_start = clock()
@@ -753,18 +767,18 @@ def _render(scene, cam, features, ids, timings, want_weights, clip=None, box_lo=
         perm = rank = np.zeros(0, np.int32)
     t_sort = clock()
 
-    ntx = (W + TILE - 1) // TILE
-    nty = (H + TILE - 1) // TILE
+    ntx = (W + BIN - 1) // BIN
+    nty = (H + BIN - 1) // BIN
     rec = np.empty((m, _NREC), np.float32)
-    tinfo = np.empty((m, 2), np.int64)
+    binfo = np.empty((m, 2), np.int64)
     counts = _project(vis, rank, ps.positions, ps.cov3d, ps.opacity, ps.pmin, ps.sh, ps.sh_degree, camv, ntx, nty,
-                      nchunks, rec, tinfo)
+                      nchunks, rec, binfo)
     t_proj = clock()
 
-    tile_ptr, start = _offsets(counts)
-    tile_list = _fill(perm, rec, tinfo, start, ntx, int(tile_ptr[-1]))
-    cost = np.diff(tile_ptr)
-    tile_order = np.argsort(-cost, kind="stable").astype(np.int64)
+    bin_ptr, start = _offsets(counts)
+    bin_list = _fill(perm, rec, binfo, start, ntx, int(bin_ptr[-1]))
+    cost = np.diff(bin_ptr)
+    bin_order = np.argsort(-cost, kind="stable").astype(np.int64)
     t_bin = clock()
 
     if features is not None:
@@ -783,7 +797,7 @@ def _render(scene, cam, features, ids, timings, want_weights, clip=None, box_lo=
     out_mi = np.empty((H, W), np.int64)
     out_feat = np.empty((H, W, nf), np.float32)
     stats = np.zeros((ntx * nty, 2), np.int64)
-    pair_w = np.zeros(len(tile_list) if want_weights else 0, np.float64)
+    pair_w = np.zeros(len(bin_list) if want_weights else 0, np.float64)
     if clip is not None and m and np.any(clip):
         clipf = np.ascontiguousarray(np.asarray(clip, np.uint8)[vis])
         z64 = np.ascontiguousarray(zbuf[vis])
@@ -792,18 +806,18 @@ def _render(scene, cam, features, ids, timings, want_weights, clip=None, box_lo=
     else:
         clipf, z64 = np.zeros(0, np.uint8), np.zeros(0, np.float64)
         geo, lo, hi = np.zeros((4, 3)), np.zeros(3), np.zeros(3)
-    _blend(rec, feat_sorted, ids_sorted, tile_ptr, tile_list, tile_order, ntx, W, H, _BLEND_CHUNKS,
+    _blend(rec, feat_sorted, ids_sorted, bin_ptr, bin_list, bin_order, ntx, W, H, _BLEND_CHUNKS,
            out_color, out_T, out_depth, out_mw, out_mi, out_feat, stats, pair_w, clipf, z64, geo, lo, hi)
     t_blend = clock()
     if timings is not None:
         timings.update(
             prepare=t_prep - t_start, cull=t_cull - t_prep, sort=t_sort - t_cull, project=t_proj - t_sort,
             bin=t_bin - t_proj, blend=t_blend - t_bin, total=t_blend - t_start,
-            visible=m, pairs=int(tile_ptr[-1]), evals=int(stats[:, 0].sum()), blends=int(stats[:, 1].sum()),
+            visible=m, pairs=int(bin_ptr[-1]), evals=int(stats[:, 0].sum()), blends=int(stats[:, 1].sum()),
         )
     part = RenderPartial(out_color, out_T, out_depth, out_mw, out_mi, out_feat if features is not None else None)
     weights = None
     if want_weights:
         weights = np.zeros(n, np.float64)
-        weights[vis] = np.bincount(tile_list, weights=pair_w, minlength=m)
+        weights[vis] = np.bincount(bin_list, weights=pair_w, minlength=m)
     return part, weights

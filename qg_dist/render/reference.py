@@ -11,6 +11,10 @@ increasing view depth (ties: lower input index first), and for each one:
     w = alpha * T;  colour += w * rgb;  depth += w * z;  feature += w * f;  T = test_T
     the max-weight map keeps the first Gaussian with the largest w (strictly larger replaces).
 
+``clip`` (sort-last rendering of kd cells, :mod:`qg_dist.sortlast`): a Gaussian g with ``clip[g]`` contributes
+at pixel p only when the point at its view depth z_g on p's ray lies in the half-open box [box_lo, box_hi)
+(world, +-inf allowed); the fast backend's clip test is checked against this one.
+
 Meant for at most a few thousand Gaussians on images of at most ~64x64: the loop runs over Gaussians in
 depth order and is vectorised over the pixels of one Gaussian's box, so each pixel sees exactly the
 sequence above. :func:`pixel_contributions` is the same recurrence written for a single pixel.
@@ -37,8 +41,11 @@ def render_partial_reference(
     *,
     features: np.ndarray | None = None,  # [N, F]
     ids: np.ndarray | None = None,  # [N] int64
+    clip: np.ndarray | None = None,  # [N] bool: contribute only inside [box_lo, box_hi)
+    box_lo: np.ndarray | None = None,  # [3] world, -inf allowed
+    box_hi: np.ndarray | None = None,  # [3] world, +inf allowed
 ) -> RenderPartial:
-    return _render(scene, cam, features, ids)[0]
+    return _render(scene, cam, features, ids, clip, box_lo, box_hi)[0]
 
 
 def gaussian_weight_sums_reference(scene: GaussianScene, cam: Camera) -> np.ndarray:
@@ -46,7 +53,17 @@ def gaussian_weight_sums_reference(scene: GaussianScene, cam: Camera) -> np.ndar
     return _render(scene, cam, None, None)[1]
 
 
-def _render(scene, cam, features, ids):
+def pixel_ray_geometry(cam: Camera) -> np.ndarray:
+    """[4, 3] (A, B, C0, D): the world point at view depth z on pixel (i, j)'s ray (through the pixel centre
+    i + 0.5, j + 0.5) is z (C0 + i A + j B) + D, with D = -R^T t the camera centre."""
+    Rt = np.asarray(cam.R, np.float64).T
+    a = Rt[:, 0] / cam.fx
+    b = Rt[:, 1] / cam.fy
+    c0 = Rt @ np.array([(0.5 - cam.ppx) / cam.fx, (0.5 - cam.ppy) / cam.fy, 1.0])
+    return np.stack([a, b, c0, -Rt @ np.asarray(cam.t, np.float64)])
+
+
+def _render(scene, cam, features, ids, clip=None, box_lo=None, box_hi=None):
     n = len(scene)
     H, W = cam.height, cam.width
     ids = np.arange(n, dtype=np.int64) if ids is None else np.asarray(ids, np.int64)
@@ -65,6 +82,9 @@ def _render(scene, cam, features, ids):
         return _partial(color, T, depth, max_w, max_i, feat if feats is not None else None), wsum
 
     sp = project(scene, cam)
+    if clip is not None:
+        a, b, c0, d = pixel_ray_geometry(cam)
+        lo, hi = np.asarray(box_lo, np.float64), np.asarray(box_hi, np.float64)
     for g in depth_order(sp):
         u, v = sp.means2d[g]
         r = sp.radius[g]
@@ -81,6 +101,10 @@ def _render(scene, cam, features, ids):
         win = np.s_[y0 : y1 + 1, x0 : x1 + 1]
         Tw = T[win]
         live = ~done[win] & (power <= 0.0) & (alpha >= ALPHA_MIN)
+        if clip is not None and clip[g]:
+            ii, jj = np.arange(x0, x1 + 1)[None, :, None], np.arange(y0, y1 + 1)[:, None, None]
+            X = sp.depth[g] * (c0 + ii * a + jj * b) + d  # [h, w, 3] the point at depth z_g on each ray
+            live &= np.all((X >= lo) & (X < hi), axis=-1)
         test_T = Tw * (1.0 - alpha)
         stop = live & (test_T < T_MIN)
         done[win] |= stop

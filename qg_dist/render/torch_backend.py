@@ -1,11 +1,11 @@
-"""Torch rasterizer: the reference's semantics, vectorised, tile-binned and chunked; CPU or CUDA.
+"""Torch rasterizer: the reference's semantics, vectorised, binned into 16x16-pixel screen bins and chunked; CPU or CUDA.
 
 1. Projection (float64, ``proj_chunk`` Gaussians at a time): the same splat, rect and support as the
    numba backend (:mod:`qg_dist.render.cpu`), so the two agree up to float32 rounding.
-2. Stable depth sort (ties keep input order), then (16x16 tile, splat) pairs from each splat's tile box,
-   kept where its alpha >= 1/255 ellipse meets the tile, and a stable sort by tile: every tile list is
+2. Stable depth sort (ties keep input order), then (16x16 bin, splat) pairs from each splat's bin box,
+   kept where its alpha >= 1/255 ellipse meets the bin, and a stable sort by bin: every bin list is
    in depth order.
-3. Blend, runs of whole tiles at a time (at most ``pixel_pairs`` pixel-splat candidates): each pair is
+3. Blend, runs of whole bins at a time (at most ``pixel_pairs`` pixel-splat candidates): each pair is
    expanded to (pixel, splat) pairs over its rect and, row by row, its ellipse; a stable sort by pixel
    keeps each pixel's splats in depth order; then the reference's recurrence as segmented scans:
    T before/after each splat from a float64 running sum of log(1 - alpha), the stop rule (the first
@@ -34,7 +34,7 @@ try:
 except ImportError:  # pragma: no cover - exercised only without torch
     torch = None
 
-TILE = 16
+BIN = 16
 _PMIN_MARGIN = 1e-4  # as in the numba backend: the support test is this much more permissive
 
 
@@ -153,14 +153,14 @@ def _quad_min_rect(A, B, C, xa, xb, ya, yb):
 
 
 def _pairs(g, ntx: int, chunk: int):
-    """(tile, splat) pairs, splats in depth order; returns tile ids and splat rows, sorted by tile, stably."""
+    """(bin, splat) pairs, splats in depth order; returns bin ids and splat rows, sorted by bin, stably."""
     m = g["z"].shape[0]
-    tiles, rows = [], []
+    bins, rows = [], []
     for lo in range(0, m, chunk):
         hi = min(m, lo + chunk)
         x0, x1, y0, y1 = g["x0"][lo:hi], g["x1"][lo:hi], g["y0"][lo:hi], g["y1"][lo:hi]
-        tx0, ty0 = x0 // TILE, y0 // TILE
-        tw, th = x1 // TILE - tx0 + 1, y1 // TILE - ty0 + 1
+        tx0, ty0 = x0 // BIN, y0 // BIN
+        tw, th = x1 // BIN - tx0 + 1, y1 // BIN - ty0 + 1
         nbox = tw * th
         row = torch.repeat_interleave(torch.arange(lo, hi, device=x0.device), nbox)
         first = torch.cumsum(nbox, 0) - nbox
@@ -168,33 +168,33 @@ def _pairs(g, ntx: int, chunk: int):
         r = row - lo
         tx = tx0[r] + loc % tw[r]
         ty = ty0[r] + loc // tw[r]
-        # this tile's part of the splat's rect, in offsets from the centre (pixel centres at i + 0.5)
-        pxa = torch.maximum(x0[r], tx * TILE).double() + 0.5 - g["u"][row]
-        pxb = torch.minimum(x1[r], tx * TILE + TILE - 1).double() + 0.5 - g["u"][row]
-        pya = torch.maximum(y0[r], ty * TILE).double() + 0.5 - g["v"][row]
-        pyb = torch.minimum(y1[r], ty * TILE + TILE - 1).double() + 0.5 - g["v"][row]
+        # this bin's part of the splat's rect, in offsets from the centre (pixel centres at i + 0.5)
+        pxa = torch.maximum(x0[r], tx * BIN).double() + 0.5 - g["u"][row]
+        pxb = torch.minimum(x1[r], tx * BIN + BIN - 1).double() + 0.5 - g["u"][row]
+        pya = torch.maximum(y0[r], ty * BIN).double() + 0.5 - g["v"][row]
+        pyb = torch.minimum(y1[r], ty * BIN + BIN - 1).double() + 0.5 - g["v"][row]
         q = _quad_min_rect(g["ca"][row], g["cb"][row], g["cc"][row], pxa, pxb, pya, pyb)
         kq = -2.0 * g["pmin"][row] * (1.0 + 1e-4) + 1e-4
         hit = (nbox[r] == 1) | (q <= kq)
-        tiles.append((ty * ntx + tx)[hit])
+        bins.append((ty * ntx + tx)[hit])
         rows.append(row[hit])
-    tile = torch.cat(tiles)
+    bn = torch.cat(bins)
     row = torch.cat(rows)
-    order = torch.sort(tile, stable=True).indices
-    return tile[order], row[order]
+    order = torch.sort(bn, stable=True).indices
+    return bn[order], row[order]
 
 
-def _blend_pixel_pairs(g, tile, row, t_pair, ntx, W, feat, out):
-    """Blend the (tile, splat) pairs ``tile``/``row`` of a run of whole tiles: expand them to (pixel, splat)
+def _blend_pixel_pairs(g, bn, row, t_pair, ntx, W, feat, out):
+    """Blend the (bin, splat) pairs ``bin``/``row`` of a run of whole bins: expand them to (pixel, splat)
     pairs over each splat's rect and, per row, its alpha >= 1/255 ellipse; sort by pixel (stably, so
     each pixel's splats stay in depth order); then the reference's recurrence as segmented scans."""
-    dev = tile.device
+    dev = bn.device
     f64 = torch.float64
-    bx, by = (tile % ntx) * TILE, (tile // ntx) * TILE
+    bx, by = (bn % ntx) * BIN, (bn // ntx) * BIN
     xa0 = torch.maximum(g["x0"][row], bx)
-    xb0 = torch.minimum(g["x1"][row], bx + TILE - 1)
+    xb0 = torch.minimum(g["x1"][row], bx + BIN - 1)
     ya0 = torch.maximum(g["y0"][row], by)
-    yb0 = torch.minimum(g["y1"][row], by + TILE - 1)
+    yb0 = torch.minimum(g["y1"][row], by + BIN - 1)
     nrows = torch.clamp_min(yb0 - ya0 + 1, 0)
     rp = torch.repeat_interleave(torch.arange(row.numel(), device=dev), nrows)  # (pair, row) -> pair
     first = torch.cumsum(nrows, 0) - nrows
@@ -271,7 +271,7 @@ def render_partial_torch(
     ids: np.ndarray | None = None,  # [N] int64
     device: str | None = None,  # "cpu", "cuda"; None: cuda when available
     proj_chunk: int = 1 << 20,  # Gaussians projected at a time
-    pair_chunk: int = 1 << 18,  # Gaussians expanded to tile pairs at a time
+    pair_chunk: int = 1 << 18,  # Gaussians expanded to bin pairs at a time
     pixel_pairs: int = 1 << 22,  # bound on (pixel, splat) pairs blended at a time
 ) -> RenderPartial:
     return _render(scene, cam, features, ids, device, False, proj_chunk, pair_chunk, pixel_pairs)[0]
@@ -287,7 +287,7 @@ def _render(scene, cam, features, ids, device, want_weights, proj_chunk, pair_ch
     dev = _device(device)
     n = len(scene)
     H, W = cam.height, cam.width
-    ntx = (W + TILE - 1) // TILE
+    ntx = (W + BIN - 1) // BIN
     nf = 0 if features is None else np.asarray(features).shape[1]
 
     f32 = torch.float32
@@ -307,29 +307,29 @@ def _render(scene, cam, features, ids, device, want_weights, proj_chunk, pair_ch
         g = {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
         order = torch.sort(g["z"], stable=True).indices  # g["index"] ascending, so ties keep input order
         g = {k: val[order] for k, val in g.items()}
-        tile_of_pair, row_of_pair = _pairs(g, ntx, pair_chunk)
+        bin_of_pair, row_of_pair = _pairs(g, ntx, pair_chunk)
         t_pair = {k: g[k].to(f32) for k in ("z", "rgb")}
         if want_weights:
             out["weight_sums"] = torch.zeros(m, dtype=torch.float64, device=dev)
         feat = None
         if nf:
             feat = torch.as_tensor(np.asarray(features, np.float32), device=dev)[g["index"]]
-        # runs of whole tiles whose (bounding) pixel-pair count stays within the budget
+        # runs of whole bins whose (bounding) pixel-pair count stays within the budget
         x0, x1, y0, y1 = (g[k][row_of_pair] for k in ("x0", "x1", "y0", "y1"))
-        bx, by = (tile_of_pair % ntx) * TILE, (tile_of_pair // ntx) * TILE
-        area = ((torch.minimum(x1, bx + TILE - 1) - torch.maximum(x0, bx) + 1)
-                * (torch.minimum(y1, by + TILE - 1) - torch.maximum(y0, by) + 1))
+        bx, by = (bin_of_pair % ntx) * BIN, (bin_of_pair // ntx) * BIN
+        area = ((torch.minimum(x1, bx + BIN - 1) - torch.maximum(x0, bx) + 1)
+                * (torch.minimum(y1, by + BIN - 1) - torch.maximum(y0, by) + 1))
         csum = torch.cumsum(area, 0)
-        last_of_tile = torch.ones_like(tile_of_pair, dtype=torch.bool)
-        last_of_tile[:-1] = tile_of_pair[1:] != tile_of_pair[:-1]
-        ends = torch.nonzero(last_of_tile).squeeze(1) + 1  # pair index after each tile's last pair
+        last_of_bin = torch.ones_like(bin_of_pair, dtype=torch.bool)
+        last_of_bin[:-1] = bin_of_pair[1:] != bin_of_pair[:-1]
+        ends = torch.nonzero(last_of_bin).squeeze(1) + 1  # pair index after each bin's last pair
         ends_c = csum[ends - 1].cpu().numpy()
         ends = ends.cpu().numpy()
         start, base = 0, 0
         while start < row_of_pair.numel():
             k = int(np.searchsorted(ends_c, base + pixel_pairs, side="right"))
             stop = int(ends[max(k - 1, int(np.searchsorted(ends, start, side="right")))])
-            _blend_pixel_pairs(g, tile_of_pair[start:stop], row_of_pair[start:stop], t_pair, ntx, W, feat, out)
+            _blend_pixel_pairs(g, bin_of_pair[start:stop], row_of_pair[start:stop], t_pair, ntx, W, feat, out)
             base = int(csum[stop - 1])
             start = stop
         ids_t = torch.as_tensor(np.arange(n) if ids is None else np.asarray(ids, np.int64), device=dev)

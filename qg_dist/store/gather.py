@@ -3,7 +3,8 @@
     sub = gather_scene(store, ids)      # GaussianScene of the rows ``ids``, in the order of ids
     lab = gather_labels(store, ids)     # int32 labels of the rows ``ids`` (store imported with --labels)
 
-Memory: one tile at a time plus the output rows.
+Memory: one tile at a time plus the output rows; whole per-tile label arrays are kept in ``lru`` when given
+(4 bytes per Gaussian: ghost lookups of neighbouring tiles hit the same few owners again and again).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import numpy as np
 
 from qg_dist.errors import QGInputError
 from qg_dist.scene.model import GaussianScene
+from qg_dist.util.lru import LRU
 
 
 def gather_scene(store, ids: np.ndarray, *, cached=None) -> GaussianScene:
@@ -40,20 +42,15 @@ def gather_scene(store, ids: np.ndarray, *, cached=None) -> GaussianScene:
     return sub.subset(back)
 
 
-LABEL_CACHE_BYTES = 64 << 20  # whole per-tile label arrays kept per store (4 bytes per Gaussian)
+def tile_labels(store, t: int, lru: LRU | None = None) -> np.ndarray:
+    """The whole int32 label array of tile t (through ``lru`` when given)."""
+    def read():
+        return store.tile_column(int(t), "labels").astype(np.int32, copy=False)
+
+    return read() if lru is None else lru.get(("labels", int(t)), read)
 
 
-def _tile_labels(store, t: int) -> np.ndarray:
-    """The whole int32 label array of tile t, through a bounded LRU on the store: ghost lookups of
-    neighbouring tiles hit the same few owners again and again."""
-    from qg_dist.store import schema
-    from qg_dist.util.lru import ByteLRU
-
-    lru = store.__dict__.setdefault("_label_lru", ByteLRU(LABEL_CACHE_BYTES))
-    return lru.get(t, lambda: np.asarray(store._root[f"{schema.tile_group(int(t))}/labels"][...], np.int32))
-
-
-def gather_labels(store, ids: np.ndarray) -> np.ndarray:
+def gather_labels(store, ids: np.ndarray, lru: LRU | None = None) -> np.ndarray:
     """int32 [n] labels of the Gaussians ``ids`` (QGInputError when the store has none)."""
     if not store.has_labels:
         raise QGInputError(store.url, "the store has no labels (import it with qg tile --labels L.npy)")
@@ -62,26 +59,24 @@ def gather_labels(store, ids: np.ndarray) -> np.ndarray:
     out = np.empty(len(ids), np.int32)
     for t in np.unique(tiles):
         sel = tiles == t
-        out[sel] = _tile_labels(store, int(t))[rows[sel]]
+        out[sel] = tile_labels(store, int(t), lru)[rows[sel]]
     return out
 
 
-def ids_with_labels(store, label_sets: list) -> list[np.ndarray]:
+def ids_with_labels(store, label_sets: list, lru: LRU | None = None) -> list[np.ndarray]:
     """Per set of instance labels, the sorted source ids of the Gaussians carrying one of them: one pass
     over the tiles' label and source-index arrays (never the Gaussians themselves)."""
-    from qg_dist.store import schema
-
     if not store.has_labels:
         raise QGInputError(store.url, "the store has no labels (import it with qg tile --labels L.npy)")
     found: list[list[np.ndarray]] = [[] for _ in label_sets]
     wanted = [np.asarray(list(s), np.int32) for s in label_sets]
     for t in range(store.n_tiles):
-        lab = _tile_labels(store, t)
+        lab = tile_labels(store, t, lru)
         src = None
         for k, w in enumerate(wanted):
             hit = np.isin(lab, w)
             if hit.any():
                 if src is None:
-                    src = np.asarray(store._root[f"{schema.tile_group(t)}/source_index"][...], np.int64)
+                    src = store.tile_column(t, "source_index").astype(np.int64, copy=False)
                 found[k].append(src[hit])
     return [np.sort(np.concatenate(f)) if f else np.empty(0, np.int64) for f in found]

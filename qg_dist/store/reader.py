@@ -17,7 +17,8 @@ load reads only that tile's chunks: memory is the tile (~250 bytes per Gaussian 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -26,8 +27,15 @@ from qg_dist.scene.model import GaussianScene
 from qg_dist.store import schema
 from qg_dist.store.kdtree import KdTree
 from qg_dist.store.location import Location, parse_location
-from qg_dist.store.tile import Tile, TileIndex, clip_box
+from qg_dist.store.tile import Tile, TileIndex, clip_box, clip_boxes
 from qg_dist.store.writer import read_root_attrs
+from qg_dist.util.lru import LRU, SubsetMemo
+
+LOCATE_MEMO_BYTES = 64 << 20  # the last located id set (ids int64, owner and row int32)
+# whole chunks of index/owner and index/row kept (LRU): 8 bytes per Gaussian hold the whole index of a
+# 1.6e7-Gaussian store. Below the index size a query's sweeps over ids spread across the city thrash it
+# (a 1e7 store needs 78 MB: at 64 MB every lookup re-read every chunk, 9 s of a warm category query).
+INDEX_CACHE_BYTES = 128 << 20
 
 
 def is_tile_store(url: str | os.PathLike, storage_options: dict | None = None) -> bool:
@@ -47,6 +55,13 @@ class TileStore:
     index: TileIndex
     _root: object
     _loc: Location
+    _locate_memo: SubsetMemo = field(default_factory=lambda: SubsetMemo(LOCATE_MEMO_BYTES), repr=False)
+    _index_lru: LRU = field(default_factory=lambda: LRU(INDEX_CACHE_BYTES), repr=False)
+
+    @cached_property
+    def clip_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo [T, 3], hi [T, 3]): every tile's clip box (qg_dist.store.tile.clip_box), computed once."""
+        return clip_boxes(self.tree)
 
     @property
     def n_gaussians(self) -> int:
@@ -156,10 +171,8 @@ class TileStore:
             return np.zeros(0, np.int32), np.zeros(0, np.int32)
         if ids.min() < 0 or ids.max() >= self.n_gaussians:
             raise QGInputError(self.url, f"Gaussian id out of range [0, {self.n_gaussians})")
-        from qg_dist.util.lru import SubsetMemo
-
         uniq, inv = np.unique(ids, return_inverse=True)
-        memo = self.__dict__.setdefault("_locate_memo", SubsetMemo(self.LOCATE_MEMO_BYTES))
+        memo = self._locate_memo
         hit = memo.get(uniq)  # a subset of the last ids located (a query's later stages): no index reads
         if hit is not None:
             return hit[0][inv], hit[1][inv]
@@ -170,22 +183,13 @@ class TileStore:
         memo.put(uniq, owner, row)
         return owner[inv], row[inv]
 
-    LOCATE_MEMO_BYTES = 64 << 20  # the last located id set (ids int64, owner and row int32)
-
-    # whole chunks of index/owner and index/row kept (LRU): 8 bytes per Gaussian hold the whole index of a
-    # 1.6e7-Gaussian store. Below the index size a query's sweeps over ids spread across the city thrash it
-    # (a 1e7 store needs 78 MB: at 64 MB every lookup re-read every chunk, 9 s of a warm category query).
-    INDEX_CACHE_BYTES = 128 << 20
-
     def _index_column(self, name: str, uniq: np.ndarray) -> np.ndarray:
         """index/<name>[uniq] for sorted unique ids, read as whole chunks through a bounded LRU: a query
         looks up the same neighbourhood of ids many times (fusion, clustering, completion, outputs), and
         one contiguous chunk read costs far less than a scattered selection."""
-        from qg_dist.util.lru import ByteLRU
-
         arr = self._root["index"][name]
         cs, n = int(arr.chunks[0]), int(arr.shape[0])
-        lru = self.__dict__.setdefault("_index_lru", ByteLRU(self.INDEX_CACHE_BYTES))
+        lru = self._index_lru
         out = np.empty(len(uniq), np.int64)
         chunk_of = uniq // cs
         for part in np.split(np.arange(len(uniq)), np.flatnonzero(np.diff(chunk_of)) + 1):
@@ -193,6 +197,17 @@ class TileStore:
             block = lru.get((name, c), lambda: np.asarray(arr[c * cs:min((c + 1) * cs, n)]))
             out[part] = block[uniq[part] - c * cs]
         return out
+
+    def tile_column(self, tile_id: int, name: str, rows=slice(None)) -> np.ndarray:
+        """One stored array of a tile (``positions``, ``source_index``, ``labels``, ...), whole or the rows
+        ``rows`` (a slice, e.g. ``slice(None, None, step)`` for a strided sample), without loading the tile;
+        a damaged or missing array is a QGInputError naming the tile."""
+        t = int(tile_id)
+        try:
+            return np.asarray(self._root[f"{schema.tile_group(t)}/{name}"][rows])
+        except Exception as exc:
+            raise QGInputError(self.tile_url(t), f"tile {t}: array {name} cannot be read ({type(exc).__name__}: "
+                                                 f"{exc}); the store is damaged: re-run qg tile --overwrite") from None
 
     def positions_of(self, ids: np.ndarray) -> np.ndarray:
         """Centres [n, 3] float32 of the input vertices ``ids``, reading only the tiles that hold them."""

@@ -6,7 +6,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -24,13 +24,15 @@ class Tile:
     scene: GaussianScene  # the tile's own Gaussians, rows in increasing source_index
     source_index: np.ndarray  # [n] int64: row of each Gaussian in the input scene
     labels: np.ndarray | None = None  # [n] int32
-    # exact sort-last (qg_dist.tiles.clip_raster): copies of the neighbours' Gaussians that can reach this
+    # exact sort-last (qg_dist.sortlast.render): copies of the neighbours' Gaussians that can reach this
     # cell, which of the tile's own are copied elsewhere, and the cell (+-inf where it is not walled)
     ghosts: GaussianScene | None = None  # [g] rows in increasing ghost_index
     ghost_index: np.ndarray | None = None  # [g] int64 source rows of the ghosts
     shared: np.ndarray | None = None  # [n] bool: own Gaussian also drawn (clipped) by other tiles
     clip_lo: np.ndarray | None = None  # [3] float64
     clip_hi: np.ndarray | None = None  # [3] float64
+    # what rendering prepares once per loaded tile and every view reuses (qg_dist.sortlast.drawn.DrawnTile)
+    drawn: object = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.scene)
@@ -151,7 +153,7 @@ def group_by_tile(owner: np.ndarray, n_tiles: int) -> tuple[np.ndarray, np.ndarr
 def ghost_radius(log_scales: np.ndarray) -> np.ndarray:
     """[n] float64 radius around each centre within which the Gaussian can be drawn: ``GHOST_SIGMAS``
     largest sigmas (the EWA splat's alpha >= 1/255 support, projected back to the Gaussian's depth, lies
-    within 4.4 sigma_max plus ~2 pixels' worth at that depth; see qg_dist.tiles.clip_raster)."""
+    within 4.4 sigma_max plus ~2 pixels' worth at that depth; see qg_dist.sortlast.render)."""
     return GHOST_SIGMAS * np.exp(np.asarray(log_scales, np.float64).max(axis=1))
 
 
@@ -171,6 +173,15 @@ def clip_box(tree: KdTree, tile_id: int) -> tuple[np.ndarray, np.ndarray]:
     node = tree.tile_nodes[tile_id]
     lo = np.where(lo_wall[node], tree.cell_lo[node], -np.inf)
     hi = np.where(hi_wall[node], tree.cell_hi[node], np.inf)
+    return lo, hi
+
+
+def clip_boxes(tree: KdTree) -> tuple[np.ndarray, np.ndarray]:
+    """``clip_box`` of every tile at once: (lo [T, 3], hi [T, 3])."""
+    lo_wall, hi_wall = wall_faces(tree)
+    nodes = np.asarray(tree.tile_nodes)
+    lo = np.where(lo_wall[nodes], tree.cell_lo[nodes], -np.inf)
+    hi = np.where(hi_wall[nodes], tree.cell_hi[nodes], np.inf)
     return lo, hi
 
 

@@ -1,41 +1,85 @@
-"""A small LRU of numpy arrays bounded in bytes, for lookups that hit the same few blocks again and again.
+"""The one bounded cache of the package, and the memo of a query's last id set.
 
-    lru = ByteLRU(64 << 20)
-    block = lru.get(key, lambda: read_block(key))   # loaded once, then served until evicted
+    lru = LRU(64 << 20)                                  # budget in bytes; values sized by ``nbytes_of``
+    block = lru.get(key, lambda: read_block(key))        # loaded once, then served until evicted
+    lru.peek(key)                                        # the value if held (no load, no reordering)
+
+Everything that keeps loaded data around goes through ``LRU``: the tile cache of a store (tiles and their
+render memo, centres, labels), the chunks of a store's id index, a tile actor's loaded tiles. A value
+larger than the whole budget is returned and not kept. ``SubsetMemo`` answers lookups of any subset of the
+last id set it was given (a query looks up all its candidates first, then subsets of them).
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
+from typing import Any
 
 import numpy as np
 
 
-class ByteLRU:
-    def __init__(self, budget_bytes: int):
-        self.budget = int(budget_bytes)
-        self._items: OrderedDict[Hashable, np.ndarray] = OrderedDict()
-        self.bytes = 0
+def nbytes_of(value: Any) -> int:
+    """Bytes held by a value: ``nbytes`` of an array, the sum over a tuple/list, ``value.nbytes`` else."""
+    if isinstance(value, (tuple, list)):
+        return sum(nbytes_of(v) for v in value)
+    if value is None:
+        return 0
+    return int(value.nbytes)
 
-    def get(self, key: Hashable, load: Callable[[], np.ndarray]) -> np.ndarray:
+
+class LRU:
+    """Least-recently-used values bounded by their total size in bytes (``size(value)``, default
+    ``nbytes_of``). ``budget_bytes=0`` keeps nothing. Counters ``hits`` / ``misses`` for reports."""
+
+    def __init__(self, budget_bytes: int, *, size: Callable[[Any], int] = nbytes_of):
+        self.budget = int(budget_bytes)
+        self.size = size
+        self._items: OrderedDict[Hashable, tuple[Any, int]] = OrderedDict()
+        self.bytes = 0
+        self.hits = self.misses = 0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __contains__(self, key: Hashable) -> bool:
+        return key in self._items
+
+    def peek(self, key: Hashable) -> Any:
+        hit = self._items.get(key)
+        return None if hit is None else hit[0]
+
+    def get(self, key: Hashable, load: Callable[[], Any]) -> Any:
         hit = self._items.get(key)
         if hit is not None:
             self._items.move_to_end(key)
-            return hit
-        arr = load()
-        self._items[key] = arr
-        self.bytes += arr.nbytes
-        while self.bytes > self.budget and len(self._items) > 1:  # the newest entry always stays
-            _, old = self._items.popitem(last=False)
-            self.bytes -= old.nbytes
-        return arr
+            self.hits += 1
+            return hit[0]
+        self.misses += 1
+        value = load()
+        self.put(key, value)
+        return value
+
+    def put(self, key: Hashable, value: Any) -> None:
+        old = self._items.pop(key, None)
+        if old is not None:
+            self.bytes -= old[1]
+        n = self.size(value)
+        if n > self.budget:
+            return
+        while self._items and self.bytes + n > self.budget:  # evict first: the budget always holds
+            _, (_, s) = self._items.popitem(last=False)
+            self.bytes -= s
+        self._items[key] = (value, n)
+        self.bytes += n
+
+    def clear(self) -> None:
+        self._items.clear()
+        self.bytes = 0
 
 
 class SubsetMemo:
-    """The arrays computed for the last set of ids, answering later lookups of any subset of those ids:
-    a query looks up all its candidates first (fusion), then subsets of them (clustering, completion,
-    outputs).
+    """The arrays computed for the last set of ids, answering later lookups of any subset of those ids.
 
         memo.put(uniq, a, b)        # uniq sorted unique ids; a, b: one row per id
         memo.get(ids)               # (a[k], b[k]) for ids (any order, repeats) all in uniq, else None

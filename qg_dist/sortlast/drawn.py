@@ -1,6 +1,6 @@
 """What a loaded tile draws, prepared once and reused by every view that reaches it.
 
-    d = drawn_tile(tile)           # memoised on the tile: rows, ids, clip flags, CPU activations, footprints
+    d = drawn_tile(tile)           # memoised in tile.drawn: rows, ids, clip flags, CPU activations, footprints
     d.footprint(cam)               # conservative pixel rect of everything the tile can put in the image
 
 The drawn rows (own Gaussians and ghost copies, in source-id order so depth ties break like the single
@@ -10,8 +10,8 @@ do not depend on the camera either. Computing them once per tile instead of once
 makes a tiled render cost about what the monolithic one does. ``memo_nbytes`` is what the memo adds, so a
 TileCache budget still bounds memory.
 
-``footprint_fast`` is the numba form of ``tile_render.splat_footprint`` (the reference; a test compares
-them): one pass over the rows, no temporaries.
+The memo lives in the tile's ``drawn`` field (made on first use by ``drawn_tile``), so it is dropped with
+the tile when a cache evicts it.
 """
 
 from __future__ import annotations
@@ -19,53 +19,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from qg_dist.cameras.model import Camera
-from qg_dist.render.project import Z_NEAR
+from qg_dist.render.cpu import PreparedScene
 from qg_dist.scene.model import GaussianScene
+from qg_dist.sortlast.footprint import box_footprint, footprint_fast
+from qg_dist.sortlast.rects import intersect_rect, union_rect
+from qg_dist.store.tile import ghost_radius
 
-PREPARED_BYTES_PER_ROW = 72  # qg_dist.render.cpu.PreparedScene
-
-
-@njit(cache=True)
-def _footprint(pos, smax, cam, k3, margin):
-    """(umin, vmin, umax, vmax, hit) of the per-Gaussian boxes (centre +- 3 j s / z + margin) meeting the
-    image; cam = R (9), t (3), fx, fy, ppx, ppy, W, H."""
-    umin = vmin = np.inf
-    umax = vmax = -np.inf
-    hit = False
-    W, H = cam[16], cam[17]
-    for i in range(pos.shape[0]):
-        px, py, pz = np.float64(pos[i, 0]), np.float64(pos[i, 1]), np.float64(pos[i, 2])
-        z = cam[6] * px + cam[7] * py + cam[8] * pz + cam[11]
-        if not (z > Z_NEAR):
-            continue
-        x = cam[0] * px + cam[1] * py + cam[2] * pz + cam[9]
-        y = cam[3] * px + cam[4] * py + cam[5] * pz + cam[10]
-        r = k3 * smax[i] / z + margin
-        u = cam[12] * x / z + cam[14] - 0.5
-        v = cam[13] * y / z + cam[15] - 0.5
-        if u + r >= 0 and u - r <= W - 1 and v + r >= 0 and v - r <= H - 1:
-            hit = True
-            umin = min(umin, u - r)
-            vmin = min(vmin, v - r)
-            umax = max(umax, u + r)
-            vmax = max(vmax, v + r)
-    return umin, vmin, umax, vmax, hit
+# per drawn row: the activations, the order (8) and the footprint split (positions 12 + scale 8)
+MEMO_FIXED_BYTES_PER_ROW = PreparedScene.BYTES_PER_ROW + 8 + 20
 
 
-def footprint_fast(positions: np.ndarray, max_scale: np.ndarray, cam: Camera):
-    """``splat_footprint(positions, log(max_scale) per row, cam)``: rows [n, 3], largest linear scale [n]."""
-    from qg_dist.tiles.tile_render import FOOTPRINT_MARGIN, _clip_rect, jacobian_bound
-
-    if len(positions) == 0:
-        return None
-    camv = np.concatenate([np.asarray(cam.R, np.float64).reshape(9), np.asarray(cam.t, np.float64),
-                           [cam.fx, cam.fy, cam.ppx, cam.ppy, float(cam.width), float(cam.height)]])
-    u0, v0, u1, v1, hit = _footprint(np.ascontiguousarray(positions), np.ascontiguousarray(max_scale, np.float64),
-                                     camv, 3.0 * jacobian_bound(cam), FOOTPRINT_MARGIN)
-    return _clip_rect(u0, v0, u1, v1, cam) if hit else None
+def memo_bytes_per_row(row_bytes: int, copied: bool) -> int:
+    """What the memo adds per drawn row: fixed parts, plus the row's own ``row_bytes`` (and 24 bytes of id,
+    flags and order) when the drawn rows are a copy (a tile with ghosts or shared Gaussians)."""
+    return MEMO_FIXED_BYTES_PER_ROW + (row_bytes + 24 if copied else 0)
 
 
 @dataclass
@@ -84,14 +53,10 @@ class DrawnTile:
     def prepared(self):
         """The numba rasterizer's PreparedScene of the drawn rows (made on first use)."""
         if self._prepared is None:
-            from qg_dist.render.cpu import PreparedScene
-
             self._prepared = PreparedScene(self.scene)
         return self._prepared
 
     def footprint(self, cam: Camera):
-        from qg_dist.tiles.tile_render import box_footprint, intersect_rect, union_rect_opt
-
         if self.split is None:
             return footprint_fast(self.scene.positions, self.max_scale, cam)
         fpos, fs, cpos, cs = self.split
@@ -99,12 +64,10 @@ class DrawnTile:
         clipped = None
         if self.reach is not None:
             clipped = intersect_rect(footprint_fast(cpos, cs, cam), box_footprint(self.reach[0], self.reach[1], cam))
-        return union_rect_opt(own, clipped)
+        return union_rect(own, clipped)
 
 
 def _make(tile) -> DrawnTile:
-    from qg_dist.store.tile import ghost_radius
-
     if not tile.has_ghost_info or (len(tile.ghosts) == 0 and not tile.shared.any()):
         scene, ids, clip, order = tile.scene, tile.source_index, np.zeros(len(tile), bool), None
     else:
@@ -128,21 +91,20 @@ def _make(tile) -> DrawnTile:
 
 
 def drawn_tile(tile) -> DrawnTile:
-    d = tile.__dict__.get("_drawn")
-    if d is None:
-        d = tile.__dict__["_drawn"] = _make(tile)
-    return d
+    """What ``tile`` draws (made once, kept in ``tile.drawn``)."""
+    if tile.drawn is None:
+        tile.drawn = _make(tile)
+    return tile.drawn
 
 
 def memo_nbytes(tile) -> int:
     """Bytes the memo adds to a loaded tile (an estimate made before it exists, for cache budgets): the
     drawn copy when the tile has ghosts, the activations, the per-row scale and order."""
     n = len(tile) + (0 if tile.ghosts is None else len(tile.ghosts))
-    copy = 0
-    if tile.has_ghost_info and (len(tile.ghosts) or tile.shared.any()):
-        sc = tile.scene
-        copy = sum(a.nbytes for a in (sc.positions, sc.scales, sc.quats, sc.opacity, sc.sh)) // max(len(sc), 1) + 24
-    return n * (PREPARED_BYTES_PER_ROW + 8 + 20 + copy)  # + the footprint split (positions, scale)
+    copied = bool(tile.has_ghost_info and (len(tile.ghosts) or tile.shared.any()))
+    sc = tile.scene
+    row = sum(a.nbytes for a in (sc.positions, sc.scales, sc.quats, sc.opacity, sc.sh)) // max(len(sc), 1)
+    return n * memo_bytes_per_row(row, copied)
 
 
-__all__ = ["DrawnTile", "drawn_tile", "footprint_fast", "memo_nbytes"]
+__all__ = ["DrawnTile", "drawn_tile", "memo_bytes_per_row", "memo_nbytes"]

@@ -25,8 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qg_dist.render.types import RenderPartial
-
-Rect = tuple[int, int, int, int]  # (x0, y0, x1, y1): columns x0 .. x1-1, rows y0 .. y1-1 of the full image
+from qg_dist.sortlast.rects import Rect, union_rect
 
 
 @dataclass
@@ -81,10 +80,6 @@ def _pad(p: RenderPartial, rect: Rect, to: Rect) -> RenderPartial:
     if p.feature is not None:
         out.feature[win] = p.feature
     return out
-
-
-def union_rect(a: Rect, b: Rect) -> Rect:
-    return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
 
 
 def over_placed(front: TilePartial, back: TilePartial) -> TilePartial:

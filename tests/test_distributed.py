@@ -10,13 +10,15 @@ import pytest
 ray = pytest.importorskip("ray")
 
 from qg_dist.cameras.inria_json import read_cameras_json  # noqa: E402
-from qg_dist.dist import ActorBudget, RayExecutor, render_views_ray  # noqa: E402
-from qg_dist.dist.executor import assign_tiles  # noqa: E402
+from qg_dist.config import Config, apply_overrides  # noqa: E402
+from qg_dist.distributed.executor import RayExecutor, assign_tiles  # noqa: E402
 from qg_dist.render.types import RenderResult  # noqa: E402
+from qg_dist.sortlast.render import render_store  # noqa: E402
+from qg_dist.sources import StoreSource  # noqa: E402
 from qg_dist.store.reader import open_store  # noqa: E402
-from qg_dist.tiles import render_store  # noqa: E402
 
-SMALL = ActorBudget(num_cpus=0.25, compositor_cpus=0.25)  # several actors and compositors on 2 CPUs
+# several actors and compositors on 2 CPUs
+SMALL = apply_overrides(Config(), {"ray": {"num_cpus": 0.25, "compositor_cpus": 0.25}}, "test")
 
 
 @pytest.fixture(scope="module")
@@ -45,16 +47,17 @@ def test_assign_tiles_contiguous_runs():
 @pytest.fixture(scope="module")
 def executor(cluster, indoor_store):
     url, _ = indoor_store
-    with RayExecutor(url, n_actors=3, budget=SMALL, view_batch=3, max_in_flight=2) as ex:
+    cfg = apply_overrides(SMALL, {"run": {"view_batch": 3}, "ray": {"max_in_flight": 2}}, "test")
+    with RayExecutor(StoreSource.open(url), cfg, n_actors=3) as ex:
         yield ex
 
 
 def test_render_views_ray_equals_render_store(executor, indoor_store):
     url, cams = indoor_store
     store = open_store(url)
-    assert store.n_tiles >= 6 and len(executor.assignment) == 3
     indices = [1, 5, 10, 17]
     views = executor.render_views(cams, indices)
+    assert store.n_tiles >= 6 and len(executor.assignment) == 3
     info = executor.actor_info()
     # batch first: each tile is loaded at most once per batch of views (2 batches here)
     assert all(i["loads"] <= 2 * len(i["tiles"]) for i in info)
@@ -69,19 +72,15 @@ def test_render_views_ray_equals_render_store(executor, indoor_store):
         assert (v.max_id >= 0).mean() > 0.3  # the view sees the scene
 
 
-def test_resolve_positions_through_actors(executor, indoor_store):
-    url, _ = indoor_store
-    store = open_store(url)
-    ids = np.random.default_rng(0).integers(0, store.n_gaussians, 500)
-    np.testing.assert_array_equal(executor.resolve_positions(ids), store.positions_of(ids))
-    assert executor.resolve_positions(np.zeros(0, np.int64)).shape == (0, 3)
-
-
-def test_one_shot_single_actor(cluster, indoor_store):
+def test_one_actor_and_a_report(cluster, indoor_store):
     url, cams = indoor_store
     store = open_store(url)
-    (v,) = render_views_ray(url, cams, [3], n_actors=1, budget=SMALL)
+    with RayExecutor(StoreSource.open(url), SMALL, n_actors=1) as ex:
+        (v,) = ex.render_views(cams, [3])
+        rep = ex.report()  # asked of the live actor
     np.testing.assert_array_equal(v.max_id, render_store(store, cams[3]).max_id)
+    assert len(rep["actors"]) == 1 and rep["actors"][0]["renders"] >= 1
+    assert rep["actor_memory_declared_mib"] > rep["actors"][0]["peak_private_mib"] > 0
 
 
 def test_tile_actor_crash_mid_render_gives_identical_views(cluster, indoor_store, tmp_path):
@@ -90,9 +89,11 @@ def test_tile_actor_crash_mid_render_gives_identical_views(cluster, indoor_store
     url, cams = indoor_store
     store = open_store(url)
     marker = tmp_path / "crashed"
-    with RayExecutor(url, n_actors=2, budget=SMALL, _crash_marker=str(marker)) as ex:
-        views = ex.render_views(cams, [2, 9])
-        info = ex.actor_info()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("QG_FAULT_CRASH_ONCE", str(marker))  # qg_dist/distributed/faults.py
+        with RayExecutor(StoreSource.open(url), SMALL, n_actors=2) as ex:
+            views = ex.render_views(cams, [2, 9])
+            info = ex.actor_info()
     assert marker.exists()  # the crash happened
     assert info[0]["loads"] >= 1
     for v in views:
@@ -102,7 +103,7 @@ def test_tile_actor_crash_mid_render_gives_identical_views(cluster, indoor_store
 
 
 def test_peak_sampler_sees_private_allocations_while_they_live():
-    from qg_dist.dist.memory import PeakSampler, private_rss_bytes
+    from qg_dist.distributed.memory import PeakSampler, private_rss_bytes
 
     base = private_rss_bytes()
     with PeakSampler() as s:

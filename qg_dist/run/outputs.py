@@ -1,4 +1,6 @@
-"""Query outputs: ``instances.parquet`` (one row per instance), ``<slug>/instance_<rank>.ply``, ``<slug>/preview.png``.
+"""Query outputs: ``instances.parquet`` (one row per instance), ``<slug>/instance_<rank>.ply``,
+``<slug>/preview.png``, and ``run.json`` (what the run did). Every file is written to a temporary name and
+renamed.
 
 instances.parquet columns: query (str), rank (int64), gaussian_ids (list<int64>, input vertex order),
 n_gaussians (int64), centroid / bbox_min / bbox_max (list<float64>, 3 values), score (float64),
@@ -7,6 +9,7 @@ views_used (int64), and time_<stage>_s (float64) for render, segment, lift, fusi
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -17,9 +20,8 @@ import pyarrow.parquet as pq
 from qg_dist.query.pipeline import QueryResult
 from qg_dist.query.positions import as_positions
 from qg_dist.query.views import RenderedView
-from qg_dist.scene.model import GaussianScene
 from qg_dist.scene.ply_write import write_ply
-from qg_dist.util.atomic import atomic_path
+from qg_dist.util.atomic import atomic_path, atomic_write_text
 from qg_dist.util.images import save_png, to_uint8
 from qg_dist.util.slug import slugify
 
@@ -61,22 +63,6 @@ def read_table(path: str | os.PathLike) -> pa.Table:
     return pq.read_table(path)
 
 
-def _is_store(scene) -> bool:
-    from qg_dist.store.reader import TileStore
-
-    return isinstance(scene, TileStore)
-
-
-def scene_subset(scene, ids: np.ndarray, *, cache=None) -> GaussianScene:
-    """Rows ``ids`` of a scene, or of a tile store (gathered from the tiles that own them, through the
-    TileCache ``cache`` when given), in order of ids."""
-    if _is_store(scene):
-        from qg_dist.store.gather import gather_scene
-
-        return gather_scene(scene, ids, cached=None if cache is None else cache.peek)
-    return scene.subset(ids)
-
-
 def _highlight(view: RenderedView, ids: np.ndarray) -> np.ndarray:
     """The view with the pixels the instance's Gaussians win (its max-weight map) tinted: no re-render, so
     a batch of many queries on a city pays O(pixels) per preview."""
@@ -92,20 +78,23 @@ def _mask_panel(view: RenderedView, mask: np.ndarray) -> np.ndarray:
     return img
 
 
-def write_query_outputs(out_dir: str | os.PathLike, scene, views, res: QueryResult, *, cache=None) -> Path:
-    """PLY subset per instance and a preview: highlighted instance (left) beside the view's mask (right).
-    ``scene``: a GaussianScene or a TileStore (the subset is gathered from its tiles; ``cache``: its TileCache).
-    ``views``: the RenderedViews aligned with ``res.masks``, or a callable giving the RenderedView of a camera
-    index (a resumed job loads only the one view its preview shows)."""
+def write_query_outputs(out_dir: str | os.PathLike, source, view_of, res: QueryResult) -> Path:
+    """PLY subset per instance (rows gathered from ``source``, a scene source) and a preview: highlighted
+    instance (left) beside the view's mask (right), for the view whose mask is largest. ``view_of(index)``:
+    the RenderedView of a camera index (from memory or the run cache: a resumed job loads only that one)."""
     d = Path(out_dir) / slugify(res.query)
     d.mkdir(parents=True, exist_ok=True)
     for inst in res.instances:
-        write_ply(d / f"instance_{inst.rank}.ply", scene_subset(scene, inst.ids, cache=cache))
-    if res.masks and views:
+        write_ply(d / f"instance_{inst.rank}.ply", source.subset(inst.ids))
+    if res.masks:
         areas = [m.sum() for m in res.masks]
         k = int(np.argmax(areas)) if any(areas) else 0
-        view = views(res.view_indices[k]) if callable(views) else views[k]
+        view = view_of(res.view_indices[k])
         left = _highlight(view, res.instances[0].ids) if res.instances else view.rgb * 0.45
         gap = np.full((left.shape[0], 6, 3), 0.1, np.float32)
         save_png(d / "preview.png", to_uint8(np.concatenate([left, gap, _mask_panel(view, res.masks[k])], 1)))
     return d
+
+
+def write_run_json(path: str | os.PathLike, info: dict) -> None:
+    atomic_write_text(path, json.dumps(info, indent=1))

@@ -10,9 +10,11 @@ ray = pytest.importorskip("ray")
 from ray.cluster_utils import Cluster  # noqa: E402
 
 from qg_dist.cameras.inria_json import read_cameras_json  # noqa: E402
-from qg_dist.dist import ActorBudget, RayExecutor  # noqa: E402
+from qg_dist.config import Config, apply_overrides  # noqa: E402
+from qg_dist.distributed.executor import RayExecutor  # noqa: E402
+from qg_dist.sortlast.render import render_store  # noqa: E402
+from qg_dist.sources import StoreSource  # noqa: E402
 from qg_dist.store.reader import open_store  # noqa: E402
-from qg_dist.tiles import render_store  # noqa: E402
 
 
 @pytest.mark.slow
@@ -28,7 +30,8 @@ def test_worker_node_removed_mid_job(indoor_small, tmp_path):
     cluster.wait_for_nodes()
     ray.init(address=cluster.address, log_to_driver=False)
     try:
-        with RayExecutor(url, n_actors=2, budget=ActorBudget(num_cpus=0.25, compositor_cpus=0.25)) as ex:
+        cfg = apply_overrides(Config(), {"ray": {"num_cpus": 0.25, "compositor_cpus": 0.25}}, "test")
+        with RayExecutor(StoreSource.open(url), cfg, n_actors=2) as ex:
             first = ex.render_views(cams, [1])
             nodes = {i["node"] for i in ex.actor_info()}
             assert worker.node_id in nodes and len(nodes) == 2  # SPREAD: one actor per node

@@ -1,6 +1,6 @@
 """Persisted query views and per-(query, view) candidates: a killed job resumes, a later query starts warm.
 
-    cache = RunCache("OUT/.qg-cache", scene_identity(path, scene), backend="cpu")
+    cache = RunCache("OUT/.qg-cache", source.identity(), backend="cpu")
     cache.put_view(rendered)                 # views/<key>.npz: rgb, max_id, max_weight of one camera
     cache.put_totals(camera, totals)         # views/<key>.totals.npz: Gaussians the view sees, pixels each wins
     cache.put_candidates(seg_key, text, camera, c)  # candidates/<key>.npz: one query's mask and votes in it
@@ -14,120 +14,32 @@ is written to a temporary name and renamed, so a driver killed mid-write leaves 
 of the same job loads what is there and computes only the rest (the outputs are keyed by (job, query,
 view), so nothing is counted twice).
 
-Notes: a view costs ~22 bytes per pixel (rgb float16, max_id int64, max_weight float32) plus 16 bytes per
-Gaussian it sees; one query's candidates 16 bytes per Gaussian its mask hits plus one bit per pixel. The cache is plain
-files: delete the folder to drop it.
+Notes: a view costs ~8 bytes per pixel (rgb uint8, max_id int32, max_weight float32) plus 16 bytes per
+Gaussian it sees; one query's candidates 16 bytes per Gaussian its mask hits plus one bit per pixel. The
+cache is plain files: delete the folder to drop it.
 """
 
 from __future__ import annotations
 
-import hashlib
+import dataclasses
 import io
-import json
-import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from qg_dist.cameras.model import Camera
-from qg_dist.query.lift import Votes
+from qg_dist.query.candidates import ViewCandidates, ViewTotals
 from qg_dist.query.views import RenderedView
+from qg_dist.sources.identity import digest, file_identity
 from qg_dist.util.atomic import atomic_write_bytes
 from qg_dist.util.images import to_uint8
 
 FORMAT = 1  # bump when the stored layout or the meaning of a key changes
 
 
-@dataclass
-class ViewTotals:
-    """What one view shows whatever the query: the Gaussians winning its pixels and how many each wins."""
-
-    ids: np.ndarray  # [k] int64 sorted
-    total: np.ndarray  # [k] int64
-
-    @classmethod
-    def of_view(cls, v: RenderedView) -> "ViewTotals":
-        ids, _, inv = v.pixel_ids()
-        return cls(ids, np.bincount(inv, minlength=len(ids)).astype(np.int64))
-
-
-@dataclass
-class ViewCandidates:
-    """One query's evidence in one view: the Gaussians its mask's pixels vote for, with their pixel counts,
-    and the (degraded) mask, bit-packed. Sparse: a batch of many queries holds only what each mask hit."""
-
-    index: int  # camera index of the view
-    in_ids: np.ndarray  # [m] int64 sorted: Gaussians winning >= 1 mask pixel
-    in_count: np.ndarray  # [m] int64 mask pixels each wins
-    mask_bits: np.ndarray  # np.packbits of the [H, W] mask
-    shape: tuple[int, int]
-    totals: ViewTotals
-
-    @classmethod
-    def of_view(cls, v: RenderedView, mask: np.ndarray, totals: ViewTotals | None = None) -> "ViewCandidates":
-        if v.max_id.shape != mask.shape:
-            raise ValueError(f"mask shape {mask.shape} differs from the max-weight map's {v.max_id.shape}")
-        ids, valid, inv = v.pixel_ids()
-        inside = np.bincount(inv, weights=mask.ravel()[valid], minlength=len(ids)).astype(np.int64)
-        nz = inside > 0
-        return cls(v.index, ids[nz], inside[nz], np.packbits(mask.ravel()), mask.shape,
-                   totals or ViewTotals.of_view(v))
-
-    @property
-    def mask(self) -> np.ndarray:
-        h, w = self.shape
-        return np.unpackbits(self.mask_bits, count=h * w).reshape(h, w).astype(bool)
-
-    @property
-    def has_mask(self) -> bool:
-        return bool(self.mask_bits.any())
-
-    def votes(self) -> Votes:
-        """Pixels each Gaussian the view sees wins inside and outside the mask (lift.view_votes)."""
-        inside = np.zeros(len(self.totals.ids), np.int64)
-        inside[np.searchsorted(self.totals.ids, self.in_ids)] = self.in_count
-        return Votes(self.totals.ids, inside, self.totals.total - inside)
-
-
-def _digest(*parts) -> str:
-    h = hashlib.sha256()
-    for p in parts:
-        h.update(p if isinstance(p, bytes) else json.dumps(p, sort_keys=True, default=str).encode())
-        h.update(b"\0")
-    return h.hexdigest()[:32]
-
-
 def camera_identity(cam: Camera) -> list:
     return [cam.name, cam.width, cam.height, float(cam.fx), float(cam.fy), cam.ppx, cam.ppy,
             np.asarray(cam.R, np.float64).round(12).tolist(), np.asarray(cam.t, np.float64).round(12).tolist()]
-
-
-def file_identity(path: str | os.PathLike | None) -> list | None:
-    """[absolute path, size, mtime_ns] of a file or folder (None for None); a re-written file is new."""
-    if path is None:
-        return None
-    p = Path(path).resolve()
-    try:
-        st = p.stat()
-    except OSError:
-        return [str(p), None, None]
-    return [str(p), st.st_size, st.st_mtime_ns]
-
-
-def scene_identity(path: str | os.PathLike, scene) -> str:
-    """A digest naming the scene a query runs on: the file's identity, or a store's URL, description and
-    index (a re-imported store with other tiles is another scene)."""
-    from qg_dist.store.reader import TileStore
-
-    if isinstance(scene, TileStore):
-        idx = scene.index
-        arrays = b"".join(np.ascontiguousarray(a).tobytes() for a in (idx.count, idx.ghost_count))
-        url = str(scene.url)
-        if "://" not in url:  # a local store is the same store whichever way its path is spelled
-            url = str(Path(url).resolve())
-        return _digest("store", url, scene.attrs, arrays)
-    return _digest("file", file_identity(path), len(scene))
 
 
 def _npz_bytes(**arrays) -> bytes:
@@ -154,13 +66,13 @@ class RunCache:
         self.views_loaded = self.views_stored = self.candidates_loaded = self.candidates_stored = 0
 
     def view_key(self, cam: Camera) -> str:
-        return _digest(FORMAT, "view", self.scene_id, self.backend, camera_identity(cam))
+        return digest(FORMAT, "view", self.scene_id, self.backend, camera_identity(cam))
 
     def _view_path(self, cam: Camera) -> Path:
         return self.root / "views" / f"{self.view_key(cam)}.npz"
 
     def _cand_path(self, seg_key: str, text: str, cam: Camera) -> Path:
-        return self.root / "candidates" / f"{_digest(FORMAT, 'cand', self.view_key(cam), seg_key, text)}.npz"
+        return self.root / "candidates" / f"{digest(FORMAT, 'cand', self.view_key(cam), seg_key, text)}.npz"
 
     # -- views -------------------------------------------------------------------------------------------
 
@@ -218,11 +130,9 @@ class RunCache:
 def segmenter_identity(seg_cfg, **paths) -> str:
     """A digest of the segmenter's settings and of the files it reads (labels, instances, a masks folder
     with every file in it, a models folder): candidates made with other inputs are never reused."""
-    import dataclasses
-
     ident = {k: file_identity(v) for k, v in sorted(paths.items()) if v is not None}
     masks = paths.get("masks_dir")
     if masks is not None and Path(masks).is_dir():
         ident["masks_files"] = sorted([str(p.relative_to(masks)), *file_identity(p)[1:]]
                                       for p in Path(masks).rglob("*") if p.is_file())
-    return _digest(FORMAT, "segmenter", dataclasses.asdict(seg_cfg), ident)
+    return digest(FORMAT, "segmenter", dataclasses.asdict(seg_cfg), ident)

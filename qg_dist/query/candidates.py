@@ -1,0 +1,65 @@
+"""One query's evidence per view: what a view shows whatever the query (``ViewTotals``), and the Gaussians
+a query's mask in that view votes for (``ViewCandidates``). Sparse: a batch of many queries holds only what
+each mask hit, so the candidates of every (query, view) of a city batch fit in memory and persist cheaply
+(qg_dist/run/cache.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from qg_dist.query.lift import Votes
+from qg_dist.query.views import RenderedView
+
+
+@dataclass
+class ViewTotals:
+    """What one view shows whatever the query: the Gaussians winning its pixels and how many each wins."""
+
+    ids: np.ndarray  # [k] int64 sorted
+    total: np.ndarray  # [k] int64
+
+    @classmethod
+    def of_view(cls, v: RenderedView) -> "ViewTotals":
+        ids, _, inv = v.pixel_ids()
+        return cls(ids, np.bincount(inv, minlength=len(ids)).astype(np.int64))
+
+
+@dataclass
+class ViewCandidates:
+    """One query's evidence in one view: the Gaussians its mask's pixels vote for, with their pixel counts,
+    and the (degraded) mask, bit-packed. Sparse: a batch of many queries holds only what each mask hit."""
+
+    index: int  # camera index of the view
+    in_ids: np.ndarray  # [m] int64 sorted: Gaussians winning >= 1 mask pixel
+    in_count: np.ndarray  # [m] int64 mask pixels each wins
+    mask_bits: np.ndarray  # np.packbits of the [H, W] mask
+    shape: tuple[int, int]
+    totals: ViewTotals
+
+    @classmethod
+    def of_view(cls, v: RenderedView, mask: np.ndarray, totals: ViewTotals | None = None) -> "ViewCandidates":
+        if v.max_id.shape != mask.shape:
+            raise ValueError(f"mask shape {mask.shape} differs from the max-weight map's {v.max_id.shape}")
+        ids, valid, inv = v.pixel_ids()
+        inside = np.bincount(inv, weights=mask.ravel()[valid], minlength=len(ids)).astype(np.int64)
+        nz = inside > 0
+        return cls(v.index, ids[nz], inside[nz], np.packbits(mask.ravel()), mask.shape,
+                   totals or ViewTotals.of_view(v))
+
+    @property
+    def mask(self) -> np.ndarray:
+        h, w = self.shape
+        return np.unpackbits(self.mask_bits, count=h * w).reshape(h, w).astype(bool)
+
+    @property
+    def has_mask(self) -> bool:
+        return bool(self.mask_bits.any())
+
+    def votes(self) -> Votes:
+        """Pixels each Gaussian the view sees wins inside and outside the mask (lift.view_votes)."""
+        inside = np.zeros(len(self.totals.ids), np.int64)
+        inside[np.searchsorted(self.totals.ids, self.in_ids)] = self.in_count
+        return Votes(self.totals.ids, inside, self.totals.total - inside)
