@@ -3,6 +3,7 @@
     python bench/tiles.py                                  # 10^6-Gaussian city, K = 65,536 (16 tiles), 4 views
     python bench/tiles.py --gaussians 300000 --max-per-tile 20000 --views 2 --scale 0.5
     python bench/tiles.py --scene scene.ply --cameras cameras.json
+    python bench/tiles.py --part-rows 131072 --no-write        # the same through a sampled kd top (8+ parts)
 
 Steps: (1) the scene: ``qg synth city`` into ``--data`` (kept for reruns), else a random surface city
 (bench/render.py); (2) ``import_scene`` in a child process (its time and peak RSS); (3) per view, the
@@ -42,9 +43,12 @@ def child_import(args) -> int:
     from qg_dist.store.writer import import_scene
 
     t = time.perf_counter()
-    res = import_scene(args.scene, args.store, max_per_tile=args.max_per_tile, overwrite=True)
+    from qg_dist.store.partition import DEFAULT_PART_ROWS
+
+    res = import_scene(args.scene, args.store, max_per_tile=args.max_per_tile, overwrite=True,
+                       part_rows=args.part_rows or DEFAULT_PART_ROWS)
     print(json.dumps({"seconds": time.perf_counter() - t, "peak_rss_mib": peak_rss_mib(), "n_tiles": res.n_tiles,
-                      "n": res.n_gaussians}))
+                      "n": res.n_gaussians, "n_parts": res.n_parts, "stages": res.stage_seconds}))
     return 0
 
 
@@ -101,6 +105,8 @@ def main(argv=None) -> int:
     ap.add_argument("--gaussians", type=int, default=1_000_000)
     ap.add_argument("--max-per-tile", type=int, default=65_536)
     ap.add_argument("--views", type=int, default=4)
+    ap.add_argument("--part-rows", type=int, default=0,
+                    help="import as kd parts of about this many rows (0: the default; small: a sampled top)")
     ap.add_argument("--scale", type=float, default=1.0, help="resolution factor on the cameras")
     ap.add_argument("--scene", help="use this scene instead of a synthetic city")
     ap.add_argument("--cameras", help="cameras.json for --scene")
@@ -116,15 +122,16 @@ def main(argv=None) -> int:
     from qg_dist.scene.io import load_scene
     from qg_dist.store.reader import open_store
     from qg_dist.store.tile import Tile, straddles_wall
-    from qg_dist.tiles.tile_render import render_store, render_tiled
+    from qg_dist.sortlast.render import render_store, render_tiled
 
     ply, cams_path = ensure_scene(args)
     store_path = Path(args.data) / f"{ply.parent.name}_K{args.max_per_tile}.zarr"
     out = subprocess.run([sys.executable, __file__, "--child-import", "--scene", str(ply), "--store", str(store_path),
-                          "--max-per-tile", str(args.max_per_tile)], check=True, capture_output=True, text=True)
+                          "--max-per-tile", str(args.max_per_tile), "--part-rows", str(args.part_rows)],
+                         check=True, capture_output=True, text=True)
     imp = json.loads(out.stdout.strip().splitlines()[-1])
-    print(f"import: {imp['n']:,} Gaussians -> {imp['n_tiles']} tiles in {imp['seconds']:.1f} s, "
-          f"peak RSS {imp['peak_rss_mib']:.0f} MiB")
+    print(f"import: {imp['n']:,} Gaussians -> {imp['n_tiles']} tiles ({imp['n_parts']} parts) in "
+          f"{imp['seconds']:.1f} s, peak RSS {imp['peak_rss_mib']:.0f} MiB; stages {imp['stages']}")
 
     scene = load_scene(ply)
     store = open_store(store_path)
@@ -192,11 +199,12 @@ def write_md(s: dict, args, argv) -> None:
         "work; times are indicative only).",
         "",
         f"Scene: {s['n']:,} Gaussians ({'qg synth city, seed 0' if not args.scene else args.scene}), "
-        f"K = {s['K']:,} -> {s['tiles']} tiles. Import (child process, `import_scene`): "
-        f"{s['import']['seconds']:.1f} s, peak RSS {s['import']['peak_rss_mib']:.0f} MiB.",
+        f"K = {s['K']:,} -> {s['tiles']} tiles. Import (child process, `import_scene`, "
+        f"{s['import']['n_parts']} part(s)): {s['import']['seconds']:.1f} s, peak RSS "
+        f"{s['import']['peak_rss_mib']:.0f} MiB.",
         "",
         "**Exact sort-last** (`render_store`: own Gaussians + ghost copies, shared ones clipped to the cell,",
-        f"qg_dist/tiles/clip_raster.py). Ghost copies: {100 * s['ghost_share']:.1f}% of N extra rows; "
+        f"qg_dist/sortlast/render.py). Ghost copies: {100 * s['ghost_share']:.1f}% of N extra rows; "
         f"{100 * s['shared_share']:.1f}% of the Gaussians are drawn by more than one tile.",
         "",
         "| view | res | RGB PSNR (dB) | ids identical, all px | ids identical, covered px | px off > 1/255 "

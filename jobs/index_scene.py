@@ -1,9 +1,14 @@
 """Ray job: import a scene into a tile store (``qg tile``), e.g. onto object storage.
 
     python jobs/index_scene.py SCENE --out s3://bucket/city.zarr [--max-per-tile K] [--labels L.npy]
-                               [--storage-option KEY=VALUE ...]
+                               [--part-rows N] [--storage-option KEY=VALUE ...] [--executor ray]
 
-Resumable: re-running an interrupted import finishes it. Prints the store's summary as one JSON line.
+With ``--executor ray`` the cluster builds and writes the kd subtrees ("parts"), one Ray task each, while
+the job's driver samples and partitions the scene: SCENE and STORE must then be reachable from every node
+under the same names (a shared folder, or an fsspec URL for the store). Inside a submitted job Ray
+connects to the job's cluster by itself; ``--address`` names another. Without it the job imports in its
+own process. Resumable: re-running an interrupted import finishes it. Prints the store's summary as one
+JSON line.
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ def main(argv: list[str] | None = None) -> int:
         return rc
     out = results_location(argv)
     store = open_store(out)
-    print(json.dumps({"store": store.url, "n_gaussians": store.n_gaussians, "n_tiles": store.n_tiles}))
+    print(json.dumps({"store": store.url, "n_gaussians": store.n_gaussians, "n_tiles": store.n_tiles,
+                      "n_parts": int(store.attrs.get("n_parts", 1))}))
     return 0
 
 

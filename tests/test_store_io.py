@@ -258,7 +258,7 @@ def test_fsspec_urls(url, tmp_path, request):
 
 
 def test_an_independent_reader_decodes_a_tile_from_zarr_json_and_chunk_files(store, scene_file):
-    """No zarr-python: parse the v3 metadata, undo crc32c and zstd, reassemble the chunks."""
+    """No zarr-python: parse the v3 metadata, undo crc32c and blosc, reassemble the chunks."""
     import google_crc32c
     import numcodecs
 
@@ -266,7 +266,7 @@ def test_an_independent_reader_decodes_a_tile_from_zarr_json_and_chunk_files(sto
     adir = Path(store) / "tiles" / "2" / "positions"
     meta = json.loads((adir / "zarr.json").read_text())
     assert meta["zarr_format"] == 3 and meta["node_type"] == "array" and meta["data_type"] == "float32"
-    assert [c["name"] for c in meta["codecs"]] == ["bytes", "zstd", "crc32c"]
+    assert [c["name"] for c in meta["codecs"]] == ["bytes", "blosc", "crc32c"]
     assert meta["chunk_key_encoding"] == {"name": "default", "configuration": {"separator": "/"}}
     n, width = meta["shape"]
     rows = meta["chunk_grid"]["configuration"]["chunk_shape"][0]
@@ -275,7 +275,7 @@ def test_an_independent_reader_decodes_a_tile_from_zarr_json_and_chunk_files(sto
         raw = (adir / "c" / str(ci) / "0").read_bytes()
         body, crc = raw[:-4], raw[-4:]
         assert google_crc32c.value(body).to_bytes(4, "little") == crc
-        chunk = np.frombuffer(numcodecs.Zstd().decode(body), "<f4").reshape(rows, width)
+        chunk = np.frombuffer(numcodecs.Blosc().decode(body), "<f4").reshape(rows, width)
         out[ci * rows: (ci + 1) * rows] = chunk[: n - ci * rows]
     src_meta = json.loads((adir.parent / "source_index" / "zarr.json").read_text())
     assert src_meta["data_type"] == "int64"

@@ -14,9 +14,15 @@ Cells are half-spaces intersected down the tree; they tile all of space (the roo
 ``cell_lo/hi`` is the bounding box of the centres, but routing sends any point somewhere). Leaves are
 numbered as tiles in depth-first, left-first order.
 
+A tree can be built in pieces: ``build_kdtree(..., cell=...)`` builds the subtree of one cell, and
+``graft`` hangs subtrees under the leaves of a top tree (the out-of-core import chooses the top on a
+sample and builds each part exactly, :mod:`qg_dist.store.partition`).
+
 Notes: ``build_kdtree`` partitions a copy of the centres in place (or the caller's buffers with
 ``overwrite=True``): memory 12 bytes (positions) + 12 (extents, when given) + 4 or 8 bytes (index) per
-Gaussian, time O(N log(N / K)) (x3 with extents: every candidate axis is tried). ``route`` is O(n depth) per block, vectorised over the block.
+Gaussian, time O(N log(N / K)) (x3 with extents: every candidate axis is tried). ``route`` and
+``route_boxes`` are compiled loops, O(n depth) per block (``route_reference`` / ``route_boxes_reference``
+state the same rules in vectorised numpy, and the tests compare them).
 """
 
 from __future__ import annotations
@@ -70,53 +76,32 @@ class KdTree:
         return int(d.max()) if self.n_nodes else 0
 
     def route(self, positions: np.ndarray, index: np.ndarray) -> np.ndarray:
-        """Tile id [n] int32 of each point ``positions`` [n, 3] with source indices ``index`` [n]."""
-        positions = np.asarray(positions)
-        index = np.asarray(index, np.int64)
-        n = positions.shape[0]
-        node = np.zeros(n, np.int32)
-        active = np.arange(n)
-        while active.size:
-            nd = node[active]
-            ax = self.axis[nd]
-            inner = ax != AXIS_LEAF
-            active, nd, ax = active[inner], nd[inner], ax[inner]
-            if not active.size:
-                break
-            coord = positions[active, np.minimum(ax, 2)].astype(np.float64)
-            by_index = ax == AXIS_INDEX
-            if by_index.any():
-                coord[by_index] = index[active[by_index]].astype(np.float64)
-            node[active] = np.where(coord < self.value[nd], self.left[nd], self.right[nd])
-        return self.tile[node]
+        """Tile id [n] int32 of each point ``positions`` [n, 3] with source indices ``index`` [n]
+        (compiled; ``route_reference`` is the vectorised numpy statement of the same rule)."""
+        positions = np.ascontiguousarray(positions)
+        if positions.dtype not in (np.float32, np.float64):
+            positions = positions.astype(np.float64)
+        index = np.ascontiguousarray(index, np.int64)
+        out = np.empty(positions.shape[0], np.int32)
+        _route_kernel(self.axis, self.value, self.left, self.right, self.tile, positions, index, out)
+        return out
 
     def route_boxes(self, lo: np.ndarray, hi: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every (row, tile) pair where the box [lo, hi] of row i (world, [n, 3] each) touches the tile's cell
-        (same half-open rule as ``route``: a zero-size box gives exactly ``route``'s tile)."""
-        lo = np.asarray(lo, np.float64)
-        hi = np.asarray(hi, np.float64)
-        index = np.asarray(index, np.int64)
-        rows = np.arange(lo.shape[0])
-        node = np.zeros(lo.shape[0], np.int32)
-        out_r, out_t = [], []
-        while rows.size:
-            ax = self.axis[node]
-            leaf = ax == AXIS_LEAF
-            out_r.append(rows[leaf])
-            out_t.append(self.tile[node[leaf]])
-            rows, node, ax = rows[~leaf], node[~leaf], ax[~leaf]
-            if not rows.size:
-                break
-            a = np.minimum(ax, 2)
-            lo_c, hi_c = lo[rows, a], hi[rows, a]
-            by_index = ax == AXIS_INDEX
-            if by_index.any():
-                lo_c[by_index] = hi_c[by_index] = index[rows[by_index]]
-            v = self.value[node]
-            go_l, go_r = lo_c < v, hi_c >= v
-            rows = np.concatenate([rows[go_l], rows[go_r]])
-            node = np.concatenate([self.left[node[go_l]], self.right[node[go_r]]])
-        return np.concatenate(out_r), np.concatenate(out_t).astype(np.int32)
+        (same half-open rule as ``route``: a zero-size box gives exactly ``route``'s tile). Pairs come
+        sorted by row (compiled; ``route_boxes_reference`` is the numpy statement of the same rule)."""
+        lo = np.ascontiguousarray(lo, np.float64)
+        hi = np.ascontiguousarray(hi, np.float64)
+        index = np.ascontiguousarray(index, np.int64)
+        counts = np.empty(lo.shape[0], np.int64)
+        stack = np.empty(self.n_nodes + 1, np.int32)
+        _route_boxes_kernel(self.axis, self.value, self.left, self.right, self.tile, lo, hi, index, stack, counts,
+                            np.empty(0, np.int64), np.empty(0, np.int32))
+        rows = np.repeat(np.arange(lo.shape[0], dtype=np.int64), counts)
+        tiles = np.empty(rows.shape[0], np.int32)
+        _route_boxes_kernel(self.axis, self.value, self.left, self.right, self.tile, lo, hi, index, stack, counts,
+                            rows, tiles)
+        return rows, tiles
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         return {
@@ -160,6 +145,104 @@ class KdTree:
         if np.any(self.count[inner] != self.count[self.left[inner]] + self.count[self.right[inner]]):
             return "kd_count of a node is not the sum of its children"
         return None
+
+
+def route_reference(tree: KdTree, positions: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``KdTree.route`` in vectorised numpy, one tree level at a time (the reference the kernel is tested against)."""
+    positions = np.asarray(positions)
+    index = np.asarray(index, np.int64)
+    n = positions.shape[0]
+    node = np.zeros(n, np.int32)
+    active = np.arange(n)
+    while active.size:
+        nd = node[active]
+        ax = tree.axis[nd]
+        inner = ax != AXIS_LEAF
+        active, nd, ax = active[inner], nd[inner], ax[inner]
+        if not active.size:
+            break
+        coord = positions[active, np.minimum(ax, 2)].astype(np.float64)
+        by_index = ax == AXIS_INDEX
+        if by_index.any():
+            coord[by_index] = index[active[by_index]].astype(np.float64)
+        node[active] = np.where(coord < tree.value[nd], tree.left[nd], tree.right[nd])
+    return tree.tile[node]
+
+
+def route_boxes_reference(tree: KdTree, lo: np.ndarray, hi: np.ndarray,
+                          index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``KdTree.route_boxes`` in vectorised numpy, one tree level at a time (pairs in another order)."""
+    lo = np.asarray(lo, np.float64)
+    hi = np.asarray(hi, np.float64)
+    index = np.asarray(index, np.int64)
+    rows = np.arange(lo.shape[0])
+    node = np.zeros(lo.shape[0], np.int32)
+    out_r, out_t = [], []
+    while rows.size:
+        ax = tree.axis[node]
+        leaf = ax == AXIS_LEAF
+        out_r.append(rows[leaf])
+        out_t.append(tree.tile[node[leaf]])
+        rows, node, ax = rows[~leaf], node[~leaf], ax[~leaf]
+        if not rows.size:
+            break
+        a = np.minimum(ax, 2)
+        lo_c, hi_c = lo[rows, a], hi[rows, a]
+        by_index = ax == AXIS_INDEX
+        if by_index.any():
+            lo_c[by_index] = hi_c[by_index] = index[rows[by_index]]
+        v = tree.value[node]
+        go_l, go_r = lo_c < v, hi_c >= v
+        rows = np.concatenate([rows[go_l], rows[go_r]])
+        node = np.concatenate([tree.left[node[go_l]], tree.right[node[go_r]]])
+    return np.concatenate(out_r), np.concatenate(out_t).astype(np.int32)
+
+
+@nb.njit(cache=True)
+def _route_kernel(axis, value, left, right, tile, pos, idx, out):
+    for i in range(pos.shape[0]):
+        node = 0
+        while axis[node] != AXIS_LEAF:
+            a = axis[node]
+            c = np.float64(idx[i]) if a == AXIS_INDEX else np.float64(pos[i, a])
+            node = left[node] if c < value[node] else right[node]
+        out[i] = tile[node]
+
+
+@nb.njit(cache=True)
+def _route_boxes_kernel(axis, value, left, right, tile, lo, hi, idx, stack, counts, out_rows, out_tiles):
+    """First call (``out_rows`` empty): ``counts[i]`` = leaves box i touches. Second call: fill ``out_tiles``
+    (``out_rows`` holds the row of each pair already, rows in order)."""
+    fill = out_rows.shape[0] > 0
+    k = 0
+    for i in range(lo.shape[0]):
+        top = 0
+        stack[0] = 0
+        c = 0
+        while top >= 0:
+            node = stack[top]
+            top -= 1
+            a = axis[node]
+            if a == AXIS_LEAF:
+                if fill:
+                    out_tiles[k] = tile[node]
+                    k += 1
+                c += 1
+                continue
+            if a == AXIS_INDEX:
+                lo_c = np.float64(idx[i])
+                hi_c = lo_c
+            else:
+                lo_c = lo[i, a]
+                hi_c = hi[i, a]
+            v = value[node]
+            if hi_c >= v:  # pushed first: the left child is visited first
+                top += 1
+                stack[top] = right[node]
+            if lo_c < v:
+                top += 1
+                stack[top] = left[node]
+        counts[i] = c
 
 
 @nb.njit(cache=True)
@@ -227,7 +310,8 @@ def _choose_split(pos: np.ndarray, idx: np.ndarray, ext: np.ndarray | None) -> t
 
 
 def build_kdtree(positions: np.ndarray, max_per_leaf: int, *, extents: np.ndarray | None = None,
-                 index: np.ndarray | None = None, overwrite: bool = False) -> KdTree:
+                 index: np.ndarray | None = None, overwrite: bool = False,
+                 cell: tuple[np.ndarray, np.ndarray] | None = None) -> KdTree:
     """Split ``positions`` [N, 3] float32 until every leaf holds <= ``max_per_leaf`` centres.
 
     ``extents`` [N, >= 3]: half widths of each Gaussian's 3-sigma box (``tile.sigma3_half_extents``) in the
@@ -235,6 +319,9 @@ def build_kdtree(positions: np.ndarray, max_per_leaf: int, *, extents: np.ndarra
     with the rows when ``overwrite``); None: always the widest axis.
     ``index`` [N]: the source index of each row (default 0..N-1), used only by index splits.
     ``overwrite``: partition ``positions`` (``extents``, ``index``) in place instead of copies.
+    ``cell`` (lo [3], hi [3]): the root's cell, when the tree is a subtree of a larger one (``graft``) or is
+    built on a sample of the centres; default the bounding box of ``positions``. Splits depend only on the
+    centres, never on the cell.
     """
     if max_per_leaf < 1:
         raise ValueError(f"max_per_leaf must be >= 1, got {max_per_leaf}")
@@ -263,8 +350,12 @@ def build_kdtree(positions: np.ndarray, max_per_leaf: int, *, extents: np.ndarra
         if not (overwrite and ext is extents and ext.flags.c_contiguous):
             ext = np.array(ext, np.float32, order="C", copy=True)
 
-    root_lo = pos.min(axis=0).astype(np.float64)
-    root_hi = pos.max(axis=0).astype(np.float64)
+    if cell is None:
+        root_lo = pos.min(axis=0).astype(np.float64)
+        root_hi = pos.max(axis=0).astype(np.float64)
+    else:
+        root_lo = np.array(cell[0], np.float64).reshape(3)
+        root_hi = np.array(cell[1], np.float64).reshape(3)
     axis, value, left, right, tile, count, clo, chi = [], [], [], [], [], [], [], []
     # stack entries: (lo, hi, cell_lo, cell_hi, parent node, is_right_child)
     stack = [(0, n, root_lo, root_hi, -1, False)]
@@ -303,3 +394,49 @@ def build_kdtree(positions: np.ndarray, max_per_leaf: int, *, extents: np.ndarra
         np.asarray(right, np.int32), np.asarray(tile, np.int32), np.asarray(count, np.int64),
         np.asarray(clo, np.float64).reshape(-1, 3), np.asarray(chi, np.float64).reshape(-1, 3),
     )
+
+
+def graft(top: KdTree, subtrees: list[KdTree]) -> KdTree:
+    """The tree ``top`` with its leaf of tile ``t`` replaced by ``subtrees[t]`` (whose root cell is that leaf's
+    cell): nodes renumbered in preorder, tiles renumbered depth first, left first (subtree 0's tiles first),
+    the counts of ``top``'s inner nodes summed from the subtrees (``top``'s own counts, e.g. of a sample,
+    are dropped). ``route`` / ``route_boxes`` on the result equal routing to a leaf of ``top``, then on in
+    that leaf's subtree.
+    """
+    if len(subtrees) != top.n_tiles:
+        raise ValueError(f"{len(subtrees)} subtrees for a tree of {top.n_tiles} leaves")
+    cols: list[tuple] = []  # per emitted run of nodes: (axis, value, left, right, tile, count, lo, hi)
+    links: list[tuple[int, bool, int]] = []  # (parent, is right child, child) in the result's numbering
+    top_inner: list[int] = []
+    n_nodes = n_tiles = 0
+    stack = [(0, -1, False)]  # (node of top, its parent in the result, is right child)
+    while stack:
+        node, parent, is_right = stack.pop()
+        first = n_nodes
+        if top.axis[node] == AXIS_LEAF:
+            sub = subtrees[int(top.tile[node])]
+            inner = sub.axis != AXIS_LEAF
+            cols.append((sub.axis, sub.value, np.where(inner, sub.left + first, -1),
+                         np.where(inner, sub.right + first, -1), np.where(inner, -1, sub.tile + n_tiles), sub.count,
+                         sub.cell_lo, sub.cell_hi))
+            n_nodes += sub.n_nodes
+            n_tiles += sub.n_tiles
+        else:
+            one = slice(node, node + 1)
+            cols.append((top.axis[one], top.value[one], [-1], [-1], [-1], [0], top.cell_lo[one], top.cell_hi[one]))
+            top_inner.append(first)
+            n_nodes += 1
+            stack.append((int(top.right[node]), first, True))
+            stack.append((int(top.left[node]), first, False))
+        if parent >= 0:
+            links.append((parent, is_right, first))
+    axis, value, left, right, tile, count, lo, hi = (np.concatenate([np.asarray(c[j]) for c in cols])
+                                                     for j in range(8))
+    left, right = left.astype(np.int32), right.astype(np.int32)
+    for parent, is_right, child in links:
+        (right if is_right else left)[parent] = child
+    count = count.astype(np.int64)
+    for i in reversed(top_inner):  # preorder: a node's children come after it
+        count[i] = count[left[i]] + count[right[i]]
+    return KdTree(axis.astype(np.int8), value.astype(np.float64), left, right, tile.astype(np.int32), count,
+                  lo.reshape(-1, 3).astype(np.float64), hi.reshape(-1, 3).astype(np.float64))

@@ -42,7 +42,7 @@ users. Layout::
         ghosts/                        copies of other tiles' Gaussians that can reach this cell:
           positions, scales, quats, opacity, sh, source_index   (same dtypes; rows by source_index)
 
-Ghosts and ``shared`` serve exact sort-last rendering (qg_dist.tiles.clip_raster); every Gaussian is
+Ghosts and ``shared`` serve exact sort-last rendering (qg_dist.sortlast.render); every Gaussian is
 *owned* by exactly one tile (the columns above ``shared``).
 """
 
@@ -93,11 +93,14 @@ def tile_group(tile_id: int) -> str:
 
 
 def compressors():
-    """Standard zarr v3 codecs only (bytes -> zstd -> crc32c): any v3 reader can decode them, and the
-    checksum turns a damaged chunk into an error instead of wrong numbers."""
-    from zarr.codecs import Crc32cCodec, ZstdCodec
+    """Standard zarr v3 codecs only (bytes -> blosc -> crc32c): any v3 reader can decode them, and the
+    checksum turns a damaged chunk into an error instead of wrong numbers. Blosc with lz4 over
+    bit-shuffled values was chosen by measurement (bench/results/store_import.md): it loads a tile ~1.5x
+    faster than zstd level 3 (the previous default) at about the same size for SH degree 3 and 15% more
+    bytes at degree 0. Stores written with zstd stay readable (the codecs are in each array's metadata)."""
+    from zarr.codecs import BloscCodec, Crc32cCodec
 
-    return [ZstdCodec(level=3), Crc32cCodec()]
+    return [BloscCodec(cname="lz4", clevel=5, shuffle="bitshuffle"), Crc32cCodec()]
 
 
 def row_bytes(sh_coeffs: int, *, labels: bool, normals: bool, n_extra: int) -> int:

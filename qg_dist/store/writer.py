@@ -1,25 +1,31 @@
-"""Streaming import: SCENE -> STORE.zarr (the tile store of :mod:`qg_dist.store.schema`).
+"""Out-of-core import: SCENE -> STORE.zarr (the tile store of :mod:`qg_dist.store.schema`).
 
-Two passes over the scene's blocks (``iter_scene_blocks``), never the whole scene in memory:
+Memory is bounded by the sizes of a part, a sample and a block, never by the scene:
 
-1. *plan*: collect the centres and the half widths of their 3-sigma boxes (24 bytes per Gaussian) and
-   build the kd-tree (``build_kdtree`` with extents: split axes that cut few splats); write the plan (root
-   attributes with ``complete: false``, the kd arrays) into ``STORE.zarr.partial/``.
-2. *tiles*: route each block's Gaussians to their leaves (``KdTree.route``), append them to per-tile
-   buffers, and write whole chunks as they fill; a tile's group gets ``complete: true`` once its last row
-   is written. The owner / row of every input vertex and the per-tile bounds are gathered on the way.
+1. *plan* (``partition.survey``): one validated pass: count, bounding box, columns and a bounded sample
+   of the centres. A scene of at most ``2 * part_rows`` rows is one part. A larger one gets a kd-tree
+   top chosen on the sample whose leaves (parts) hold about ``part_rows`` rows each, then a second pass
+   appends every row to its part's spill runs (plus ghost candidates to the parts its reach touches);
+   a part that overflows ``2 * part_rows`` is cut again from its runs (:mod:`qg_dist.store.partition`).
+2. *build* (``part_tiles.build_part``, one task per part): the exact kd subtree of the part's own rows and
+   its ghost counts. The subtrees are grafted under the sampled top (``kdtree.graft``): tiles are
+   numbered depth first, and the kd arrays are written to ``index/``.
+3. *tiles* (``part_tiles.write_part``, one task per part): one pass over the part's rows writes its tiles
+   (own rows, ``shared`` flags, ghost copies) and their index entries.
+4. *index* (``part_tiles.write_index``, one task per range of chunks): ``index/owner`` and ``index/row``.
 
-Then the per-tile index, the root ``complete: true``, consolidated metadata (once), and the rename
-``STORE.zarr.partial -> STORE.zarr``. An interrupted import leaves only the ``.partial`` store (never one
-that looks complete); re-running with the same scene, labels and K resumes it: the plan is reused and
-complete tiles are not rewritten (pass 2 still reads the scene, to route the others). Anything else in
-the way (another scene, another K, a different schema version) is removed and the import restarts.
+Then the per-tile index, the root ``complete: true``, consolidated metadata and the rename
+``STORE.zarr.partial -> STORE.zarr``. Tasks run in this process (``LocalTasks``) or on Ray
+(``RayTasks``: ``qg tile --executor ray``). An interrupted import leaves only the ``.partial`` store;
+re-running it with the same scene, labels and K resumes it: a finished plan is kept, parts whose subtree
+or tiles are saved in the spill are not redone, complete tiles are not rewritten. Anything else in the
+way (another scene, another K, a different schema version) is removed and the import restarts.
 
-Notes: memory is the centres and extents in pass 1 (24 N bytes + 4 N for the index, 2.8 GB at 10^8), then one
-block (x2 while it is regrouped by tile) plus the tile buffers, held below ``buffer_bytes`` (a buffer is
-flushed as soon as it holds whole chunks; past the budget every buffer is flushed, partial chunks
-included, which zarr completes by read-modify-write). Time: two reads of the scene, O(N log(N/K)) for
-the tree, O(N depth) to route.
+Notes: peak memory is one part's build (36 bytes per owned row, at most ``2 * part_rows`` = 4.2 M rows
+by default: ~150 MB), the sample (38 bytes a row, ``sample_rows``), one block of rows (x ~3 while it is
+regrouped) and the run / tile buffers (``buffer_bytes``); the same for 10^6 as for 10^9 Gaussians, except
+the O(T) index. Disk: the spill holds the rows once more (plus their ghost candidates) until the end.
+Time: two reads of the scene, one write and two reads of the spill, O(N log(N/K)) for the trees.
 """
 
 from __future__ import annotations
@@ -27,8 +33,7 @@ from __future__ import annotations
 import os
 import time
 import warnings
-import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,14 +42,23 @@ import numpy as np
 from qg_dist.errors import QGInputError
 from qg_dist.scene.model import GaussianScene
 from qg_dist.store import schema
-from qg_dist.store.kdtree import KdTree, build_kdtree
+from qg_dist.store.executors import ImportExecutor, LocalTasks
+from qg_dist.store.kdtree import KdTree
 from qg_dist.store.location import Location, parse_location
-from qg_dist.store.tile import GHOST_SIGMAS, StatsAccumulator, ghost_pairs, group_by_tile
+from qg_dist.store.part_tiles import BuildJob, IndexJob, WriteJob, build_part, write_index, write_part
+from qg_dist.store.partition import (DEFAULT_PART_ROWS, DEFAULT_SAMPLE_ROWS, PartPlan, PartRows, SceneRows,
+                                     SpillRows, Survey, sample_part, survey)
+from qg_dist.store.source import LabelSource, SceneSource
+from qg_dist.store.spill import SpillStore, body_dtype
+from qg_dist.store.tile import GHOST_SIGMAS, TileIndex
+from qg_dist.store.tile_writer import chunk_rows
 
-DEFAULT_BLOCK = 1 << 20
-DEFAULT_BUFFER_BYTES = 256 << 20
+DEFAULT_BLOCK = 1 << 19  # rows read at once (~40 MB of a degree-0 scene, ~140 MB at degree 3)
+DEFAULT_BUFFER_BYTES = 128 << 20  # half for the spill runs being filled, half for the tile chunks
+INDEX_TASK_CHUNKS = 8  # chunks of index/owner (2^18 rows each) per index task
+BASE_TASK_BYTES = 400 << 20  # what a worker holds before its task's data (Python, numpy, numba, zarr)
 
-ProgressFn = Callable[[str, int], None]  # (stage "plan" | "tiles", rows just processed)
+ProgressFn = Callable[[str, int], None]  # (stage "plan" | "partition" | "tiles" | "index", rows just processed)
 
 
 @dataclass
@@ -56,87 +70,26 @@ class ImportResult:
     status: str  # "written" | "resumed" | "up to date"
     resumed_tiles: int  # tiles found complete from an interrupted run and not rewritten
     seconds: float
+    n_parts: int = 1  # kd subtrees imported as separate tasks
+    stage_seconds: dict | None = None  # wall time of each stage: plan, build, tiles, index, finish
 
 
-# ---------------------------------------------------------------------------------------------------------
-# inputs
-# ---------------------------------------------------------------------------------------------------------
+@dataclass
+class _Import:
+    """Everything the stages of one import share."""
 
-
-def _file_fingerprint(path: str) -> dict:
-    st = os.stat(path)
-    return {"path": os.path.abspath(path), "size": int(st.st_size), "mtime_ns": int(st.st_mtime_ns)}
-
-
-def _crc(arrays) -> int:
-    c = 0
-    for a in arrays:
-        c = zlib.crc32(np.ascontiguousarray(a).view(np.uint8).reshape(-1), c)
-    return c
-
-
-class _Source:
-    """The scene, as blocks in file order."""
-
-    def __init__(self, source: str | os.PathLike | GaussianScene, block_size: int):
-        if block_size < 1:
-            raise QGInputError(None, f"block size must be >= 1, got {block_size}")
-        self.block_size = int(block_size)
-        if isinstance(source, GaussianScene):
-            self.scene, self.path = source, None
-            self.n = len(source)
-            self.fingerprint = {"memory_crc32": _crc([source.positions, source.scales, source.quats,
-                                                      source.opacity, source.sh]), "n": self.n}
-            return
-        from qg_dist.scene.io import sniff_format
-
-        self.scene, self.path = None, os.fspath(source)
-        fmt = sniff_format(self.path)  # QGInputError for a missing / unknown file
-        self.n = None
-        if fmt == "ply":
-            from qg_dist.scene.ply_read import read_ply_header
-
-            self.n = int(read_ply_header(self.path).n_vertices)
-        self.fingerprint = _file_fingerprint(self.path)
-
-    def blocks(self) -> Iterator[tuple[int, GaussianScene]]:
-        if self.scene is not None:
-            from qg_dist.scene.validate import validate_scene
-
-            for lo in range(0, len(self.scene), self.block_size):
-                block = self.scene.subset(slice(lo, lo + self.block_size))
-                validate_scene(block, None, first_index=lo)
-                yield lo, block
-            return
-        from qg_dist.scene.io import iter_scene_blocks
-
-        yield from iter_scene_blocks(self.path, self.block_size)
-
-
-class _Labels:
-    def __init__(self, labels: str | os.PathLike | np.ndarray):
-        if isinstance(labels, (str, os.PathLike)):
-            from qg_dist.scene.labels import read_labels
-
-            path = os.fspath(labels)
-            arr = read_labels(path, mmap=True)
-            self.where, self.fingerprint = path, _file_fingerprint(path)
-        else:
-            arr = np.asarray(labels)
-            self.where, self.fingerprint = None, {"memory_crc32": _crc([arr]), "n": int(arr.size)}
-        if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.integer):
-            raise QGInputError(self.where, f"labels must be a 1-D integer array, got {arr.dtype} {arr.shape}")
-        self.arr = arr
-
-    def check(self, n: int) -> None:
-        if self.arr.shape[0] != n:
-            raise QGInputError(self.where, f"{self.arr.shape[0]} labels for a scene of {n} Gaussians")
-
-    def block(self, lo: int, hi: int) -> np.ndarray:
-        b = np.asarray(self.arr[lo:hi])
-        if b.size and (b.min() < -1 or b.max() > np.iinfo(np.int32).max):
-            raise QGInputError(self.where, "labels must be -1 (background) or a non-negative int32 id")
-        return b.astype(np.int32)
+    src: SceneSource
+    labels: LabelSource | None
+    want: dict
+    k: int
+    partial: Location
+    spill: SpillStore
+    executor: ImportExecutor
+    block_size: int
+    buffer_bytes: int
+    part_rows: int
+    sample_rows: int
+    progress: ProgressFn | None
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -180,228 +133,23 @@ def _consolidate(loc: Location) -> None:
         zarr.consolidate_metadata(loc.zarr_store(read_only=False))
 
 
-# ---------------------------------------------------------------------------------------------------------
-# pass 1: the plan
-# ---------------------------------------------------------------------------------------------------------
+def _task_url(loc: Location) -> str:
+    """How a task (maybe in another process, another cwd) reaches ``loc``."""
+    return loc.path if loc.fs is None else loc.url
 
 
-def _collect_centres(src: _Source, progress: ProgressFn | None):
-    """(positions [N, 3] float32, [N, 4] float32 3-sigma half extents and largest sigma, source index [N],
-    description of the columns) from one pass over the blocks."""
-    from qg_dist.store.tile import sigma3_half_extents
-
-    parts: list[tuple[np.ndarray, np.ndarray]] = []
-    known = src.n is not None
-    pos = np.empty((src.n, 3), np.float32) if known else None
-    ext = np.empty((src.n, 4), np.float32) if known else None  # 3-sigma half extents, max log scale
-    n = 0
-    first: GaussianScene | None = None
-    for lo, block in src.blocks():
-        if first is None:
-            first = block
-        b = len(block)
-        e = np.empty((b, 4), np.float32)
-        e[:, :3] = sigma3_half_extents(block.scales, block.quats)
-        e[:, 3] = block.scales.max(axis=1)  # the largest log scale, exactly as pass 2 will see it
-        if known:
-            if lo + b > pos.shape[0]:
-                raise QGInputError(src.path, "holds more vertices than its header says")
-            pos[lo: lo + b] = block.positions
-            ext[lo: lo + b] = e
-        else:
-            parts.append((np.ascontiguousarray(block.positions, np.float32), e))
-        n = lo + b
-        if progress:
-            progress("plan", b)
-    if first is None or n == 0:
-        raise QGInputError(src.path, "scene has no Gaussians: nothing to tile")
-    if known:
-        pos, ext = pos[:n], ext[:n]
-    else:
-        pos = np.concatenate([p for p, _ in parts])
-        ext = np.concatenate([e for _, e in parts])
-    idx = np.arange(n, dtype=np.int32 if n < 2**31 else np.int64)
-    columns = {
-        "sh_coeffs": int(first.sh.shape[1]),
-        "sh_degree": int(first.sh_degree),
-        "has_normals": first.normals is not None,
-        "extra": sorted(first.extra),
-    }
-    return pos, ext, idx, columns
-
-
-def _count_ghosts(tree: KdTree, pos: np.ndarray, max_log_scale: np.ndarray, idx: np.ndarray,
-                  chunk: int = 1 << 20) -> np.ndarray:
-    """[T] ghost copies each tile will hold (pass 1, on the centres in the tree's row order; the same
-    arithmetic as ``tile.ghost_pairs`` in pass 2, so the counts agree exactly)."""
-    counts = np.zeros(tree.n_tiles, np.int64)
-    for lo in range(0, pos.shape[0], chunk):
-        p = pos[lo: lo + chunk]
-        i = idx[lo: lo + chunk].astype(np.int64)
-        owner = tree.route(p, i)
-        _rows, tiles = ghost_pairs(tree, p, max_log_scale[lo: lo + chunk, None], i, owner)
-        counts += np.bincount(tiles, minlength=tree.n_tiles)
-    return counts
-
-
-def _chunk_rows(max_count: int, n_tiles: int, rb: int, buffer_bytes: int) -> int:
-    c = min(schema.DEFAULT_CHUNK_ROWS, 1 << max(0, int(max_count - 1).bit_length()))
-    while c > 4096 and n_tiles * c * rb > buffer_bytes:
-        c //= 2
-    return max(1, c)
+def _set_stage(root, attrs: dict, **changes) -> dict:
+    attrs = {**attrs, **changes}
+    root.update_attributes({schema.ROOT_ATTR: attrs})
+    return attrs
 
 
 # ---------------------------------------------------------------------------------------------------------
-# pass 2: tiles
+# where the import writes, and what it may resume
 # ---------------------------------------------------------------------------------------------------------
 
 
-class _TileWriter:
-    """Per-target buffers and chunk-aligned writes. Target (t, 0): tile t's own rows (tiles/<t>/...);
-    target (t, 1): its ghost copies (tiles/<t>/ghosts/...). A tile is complete once both are written."""
-
-    def __init__(self, root, plan: dict, tree: KdTree, ghost_counts: np.ndarray, skip: set[int]):
-        self.root = root
-        self.plan = plan
-        self.chunk = int(plan["chunk_rows"])
-        self.n_tiles = tree.n_tiles
-        self.counts = {}
-        self.skip = skip
-        self.written: dict[tuple[int, int], int] = {}
-        self.buffers: dict[tuple[int, int], list[dict[str, np.ndarray]]] = {}
-        self.buffered_rows: dict[tuple[int, int], int] = {}
-        self.buffered_bytes = 0
-        self.arrays: dict[tuple[int, int], dict] = {}
-        self.groups: dict[int, object] = {}
-        self.open_targets: dict[int, int] = {}
-        own = tree.tile_counts
-        tiles_g = root.require_group("tiles")
-        for t in range(tree.n_tiles):
-            self.counts[(t, 0)] = int(own[t])
-            self.counts[(t, 1)] = int(ghost_counts[t])
-            if t not in skip:
-                self._create(tiles_g, t)
-
-    def _columns(self, kind: int) -> dict[str, tuple[str, object, tuple]]:
-        k = int(self.plan["sh_coeffs"])
-        shapes = {"positions": (3,), "scales": (3,), "quats": (4,), "opacity": (), "sh": (k, 3), "source_index": ()}
-        cols = {name: (*schema.TILE_COLUMNS[name], shapes[name]) for name in shapes}
-        if kind == 1:
-            return cols
-        if self.plan["has_labels"]:
-            cols["labels"] = (*schema.OPTIONAL_COLUMNS["labels"], ())
-        if self.plan["has_normals"]:
-            cols["normals"] = (*schema.OPTIONAL_COLUMNS["normals"], (3,))
-        for name in self.plan["extra"]:
-            cols[f"extra/{name}"] = ("float32", schema.FLOAT_FILL, ())
-        cols["shared"] = ("uint8", schema.SHARED_FILL, ())
-        return cols
-
-    def _create(self, tiles_g, t: int) -> None:
-        g = tiles_g.create_group(str(t), overwrite=True,
-                                 attributes={"id": t, "count": self.counts[(t, 0)], "complete": False})
-        self.groups[t] = g
-        self.open_targets[t] = 0
-        for kind, grp in ((0, g), (1, g.create_group("ghosts"))):
-            n = self.counts[(t, kind)]
-            rows = max(1, min(self.chunk, n))
-            arrays = {}
-            for name, (dtype, fill, trail) in self._columns(kind).items():
-                where = grp
-                if "/" in name:
-                    sub, leaf = name.split("/")
-                    where = grp.require_group(sub)
-                else:
-                    leaf = name
-                arrays[name] = where.create_array(leaf, shape=(n, *trail), dtype=dtype, chunks=(rows, *trail),
-                                                  compressors=schema.compressors(), fill_value=fill, overwrite=True)
-            self.arrays[(t, kind)] = arrays
-            self.written[(t, kind)] = 0
-            self.buffered_rows[(t, kind)] = 0
-            if n:
-                self.open_targets[t] += 1
-        if self.open_targets[t] == 0:  # nothing to write (cannot happen for own rows; kept for safety)
-            self._complete(t)
-
-    def _complete(self, t: int) -> None:
-        self.groups.pop(t).update_attributes({"complete": True})
-
-    def add(self, key: tuple[int, int], cols: dict[str, np.ndarray]) -> None:
-        t = key[0]
-        if t in self.skip:
-            return
-        self.buffers.setdefault(key, []).append(cols)
-        self.buffered_rows[key] += len(cols["source_index"])
-        self.buffered_bytes += sum(a.nbytes for a in cols.values())
-        done = self.written[key] + self.buffered_rows[key] == self.counts[key]
-        if done or self.buffered_rows[key] >= self.chunk:
-            self.flush(key, full=done)
-        if done:
-            self.open_targets[t] -= 1
-            if self.open_targets[t] == 0:
-                self._complete(t)
-
-    def flush(self, key: tuple[int, int], *, full: bool) -> None:
-        parts = self.buffers.pop(key, [])
-        if not parts:
-            return
-        cols = {k: np.concatenate([p[k] for p in parts]) if len(parts) > 1 else parts[0][k] for k in parts[0]}
-        total = len(cols["source_index"])
-        m = total if full else (total // self.chunk) * self.chunk
-        off = self.written[key]
-        if m:
-            _write_rows(self.arrays[key], off, {k: v[:m] for k, v in cols.items()})
-        self.written[key] += m
-        self.buffered_rows[key] = total - m
-        self.buffered_bytes -= sum(a.nbytes for a in cols.values())
-        if m < total:
-            rest = {k: v[m:].copy() for k, v in cols.items()}
-            self.buffers[key] = [rest]
-            self.buffered_bytes += sum(a.nbytes for a in rest.values())
-
-    def flush_over_budget(self, budget: int) -> None:
-        if self.buffered_bytes <= budget:
-            return
-        for key in sorted(self.buffers, key=lambda k: -self.buffered_rows[k]):
-            self.flush(key, full=True)
-            if self.buffered_bytes <= budget // 2:
-                break
-
-    def unfinished(self) -> list[int]:
-        return sorted({t for (t, _k), n in self.counts.items() if t not in self.skip and self.written[(t, _k)] != n})
-
-
-def _write_rows(arrays: dict, off: int, cols: dict[str, np.ndarray]) -> None:
-    """Write rows [off, off + n) of every column of one tile (a function of its own: tests interrupt it)."""
-    n = len(cols["source_index"])
-    for name, data in cols.items():
-        arrays[name][off: off + n] = data
-
-
-def _tile_columns(block: GaussianScene, src_idx: np.ndarray, labels: np.ndarray | None, shared: np.ndarray,
-                  plan: dict) -> dict[str, np.ndarray]:
-    cols = {
-        "positions": block.positions, "scales": block.scales, "quats": block.quats, "opacity": block.opacity,
-        "sh": block.sh, "source_index": src_idx,
-    }
-    if plan["has_labels"]:
-        cols["labels"] = labels
-    if plan["has_normals"]:
-        if block.normals is None:
-            raise QGInputError(None, "some blocks of the scene have normals and others not")
-        cols["normals"] = block.normals
-    for name in plan["extra"]:
-        cols[f"extra/{name}"] = block.extra[name]
-    cols["shared"] = shared
-    return cols
-
-
-# ---------------------------------------------------------------------------------------------------------
-# the import
-# ---------------------------------------------------------------------------------------------------------
-
-
-def _wanted(src: _Source, labels: _Labels | None, k: int) -> dict:
+def _wanted(src: SceneSource, labels: LabelSource | None, k: int) -> dict:
     return {"source": src.fingerprint, "labels_source": None if labels is None else labels.fingerprint,
             "max_per_tile": int(k)}
 
@@ -411,22 +159,238 @@ def _same_plan(attrs: dict | None, want: dict) -> bool:
             and all(attrs.get(k) == v for k, v in want.items()))
 
 
-def _load_tree(root) -> KdTree:
-    idx = root["index"]
-    return KdTree.from_arrays({k: idx[k][...] for k in schema.KD_ARRAYS})
+def _up_to_date(final: Location, want: dict, overwrite: bool) -> dict | None:
+    """The attributes of a complete store at ``final`` for the same inputs (nothing to do), None when the
+    import must run; QGInputError when something else is in the way. Removes a complete store that is
+    overwritten in place."""
+    in_place = not final.can_rename
+    partial = final if in_place else final.with_suffix(schema.PARTIAL_SUFFIX)
+    if not final.exists():
+        if final.any_exists() and (not in_place or not partial.exists()):
+            raise QGInputError(final.url, "already exists and is not a tile store (remove it first)")
+        return None
+    attrs = read_root_attrs(final)
+    complete = bool(attrs and attrs.get("complete"))
+    if complete and not overwrite:
+        if _same_plan(attrs, want):
+            return attrs
+        raise QGInputError(final.url, "already exists (pass --overwrite to replace it)")
+    if not in_place and not overwrite:
+        raise QGInputError(final.url, "already exists (pass --overwrite to replace it)")
+    if in_place and complete:  # overwrite of a complete in-place store: start over
+        final.remove()
+    return None
+
+
+def _resumable(imp: _Import) -> tuple[dict, PartPlan] | None:
+    """The plan and parts of an interrupted import of the same inputs whose plan was finished."""
+    if not imp.partial.exists():
+        return None
+    attrs = read_root_attrs(imp.partial)
+    if not (_same_plan(attrs, imp.want) and attrs.get("stage") in ("parts", "tiles")):
+        return None
+    if not imp.spill.exists("parts.json"):
+        return None
+    return attrs, PartPlan.from_json(imp.spill.read("parts.json").decode(), imp.spill)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# stage 1: the plan
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _body(attrs: dict):
+    return body_dtype(attrs["sh_coeffs"], labels=attrs["has_labels"], normals=attrs["has_normals"],
+                      extra=list(attrs["extra"]))
+
+
+def _rows_of(imp: _Import, part: int, body) -> PartRows:
+    if part == 0:
+        return SceneRows(imp.src, imp.labels, body)
+    return SpillRows(imp.spill, part, body, block_rows=max(1, imp.block_size // 2))
+
+
+def _sample_of(imp: _Import, part: int, rows: PartRows, sv: Survey) -> np.ndarray:
+    """A sample of the owned rows of ``part`` with at least 2 rows (so its sample tree cuts the part):
+    the survey's for the whole scene, else drawn from the part's keys; the budget doubles until it does
+    (only a budget of a handful of rows can fall below 2)."""
+    budget = imp.sample_rows
+    sample = sv.sample if part == 0 else sample_part(rows, budget)
+    while len(sample) < 2:
+        budget *= 2
+        sample = sample_part(rows, budget)
+    return sample
+
+
+def _plan(imp: _Import) -> tuple[dict, PartPlan, Survey]:
+    """Survey the scene, cut it into parts, write the root description (stage "parts")."""
+    imp.partial.remove()
+    sv = survey(imp.src, sample_rows=imp.sample_rows, progress=imp.progress)
+    if imp.labels is not None:
+        imp.labels.check(sv.n)
+    attrs = {
+        "format": schema.FORMAT, "version": schema.VERSION, "complete": False, "stage": "plan",
+        "n_gaussians": int(sv.n), **imp.want, **sv.columns, "has_labels": imp.labels is not None,
+        "ghost_sigmas": GHOST_SIGMAS,
+        "bounds": "tile_bounds_*: union of the exact axis-aligned boxes of the 3-sigma ellipsoids",
+    }
+    root = _open_group(imp.partial, "w")
+    root.update_attributes({schema.ROOT_ATTR: attrs})
+    plan = PartPlan.whole(sv, imp.spill)
+    body = _body(attrs)
+    run_bytes, budget = min(32 << 20, imp.buffer_bytes // 4), imp.buffer_bytes // 2
+    todo = plan.oversized(imp.part_rows)
+    while todo:
+        part = todo.pop()
+        rows = _rows_of(imp, part, body)
+        children = plan.split(part, _sample_of(imp, part, rows, sv), rows, imp.part_rows, run_bytes=run_bytes,
+                              budget_bytes=budget, progress=imp.progress)
+        todo += [c for c in children if plan.parts[c].own > 2 * imp.part_rows]
+    imp.spill.write("parts.json", plan.to_json().encode())
+    attrs = _set_stage(root, attrs, stage="parts", n_parts=len(plan.leaves()))
+    return attrs, plan, sv
+
+
+# ---------------------------------------------------------------------------------------------------------
+# stage 2: subtrees -> the tree
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _build_memory(own: int, rows: int) -> int:
+    return BASE_TASK_BYTES + 60 * own + 24 * max(0, rows - own)
+
+
+def _build(imp: _Import, attrs: dict, plan: PartPlan, sv: Survey | None) -> dict[int, dict]:
+    """Every leaf part's subtree and ghost counts (a whole-scene part whose sample is complete is built
+    from the sample: no pass over the scene)."""
+    leaves = plan.leaves()
+    keys = sv.sample if sv is not None and sv.complete and leaves == [0] else None
+    body = _body(attrs)
+    jobs = [BuildJob(p, _rows_of(imp, p, body), plan.parts[p].cell, plan.parts[p].own, imp.k, imp.spill, keys=keys)
+            for p in leaves]
+    biggest = max((plan.parts[p] for p in leaves), key=lambda q: q.own)
+    out = imp.executor.map(build_part, jobs, memory=_build_memory(biggest.own, biggest.rows))
+    return dict(zip(leaves, out))
+
+
+def _write_tree(root, attrs: dict, plan: PartPlan, built: dict[int, dict], buffer_bytes: int):
+    """Graft the subtrees, write the kd arrays and ghost counts; (tree, attrs, tile offset of each part)."""
+    subtrees = {p: KdTree.from_arrays(a) for p, a in built.items()}
+    tree = plan.tree(subtrees)
+    offsets, off = {}, 0
+    for p in plan.leaves():
+        offsets[p] = off
+        off += subtrees[p].n_tiles
+    ig = root.require_group("index")
+    for name, arr in tree.to_arrays().items():
+        _write_small(ig, name, arr)
+    ghosts = np.concatenate([built[p]["ghost_count"] for p in plan.leaves()])
+    _write_small(ig, "tile_ghost_count", ghosts)
+    rb = schema.row_bytes(attrs["sh_coeffs"], labels=attrs["has_labels"], normals=attrs["has_normals"],
+                          n_extra=len(attrs["extra"]))
+    most_tiles = max(t.n_tiles for t in subtrees.values())
+    attrs = _set_stage(root, attrs, stage="tiles", n_tiles=tree.n_tiles, kd_depth=tree.depth,
+                       chunk_rows=chunk_rows(int(tree.tile_counts.max()), most_tiles, rb, buffer_bytes))
+    return tree, attrs, offsets
+
+
+# ---------------------------------------------------------------------------------------------------------
+# stage 3: tiles; stage 4: owner / row
+# ---------------------------------------------------------------------------------------------------------
 
 
 def _complete_tiles(root, n_tiles: int) -> set[int]:
     done = set()
     if "tiles" not in root:
         return done
+    tiles = root["tiles"]
     for t in range(n_tiles):
-        try:
-            if root[schema.tile_group(t)].attrs.get("complete") is True:
-                done.add(t)
-        except KeyError:
-            pass
+        if str(t) in tiles and tiles[str(t)].attrs.get("complete") is True:
+            done.add(t)
     return done
+
+
+def _write_tiles(imp: _Import, root, attrs: dict, plan: PartPlan, built: dict[int, dict],
+                 offsets: dict[int, int]) -> tuple[dict[int, dict], int]:
+    """Every part's tiles; (result of each part, tiles kept from an interrupted run)."""
+    n_tiles = int(attrs["n_tiles"])
+    root.require_group("tiles")  # here, once: parallel tasks creating it would race
+    skip = _complete_tiles(root, n_tiles)
+    body = _body(attrs)
+    url = _task_url(imp.partial)
+    jobs = []
+    for p in plan.leaves():
+        sub = built[p]
+        mine = {t for t in skip if offsets[p] <= t < offsets[p] + len(sub["ghost_count"])}
+        jobs.append(WriteJob(p, _rows_of(imp, p, body), {k: v for k, v in sub.items() if k != "ghost_count"},
+                             sub["ghost_count"], offsets[p], url, imp.partial.storage_options or None, attrs,
+                             int(attrs["chunk_rows"]), imp.buffer_bytes // 2, imp.spill, int(attrs["n_gaussians"]),
+                             mine))
+    memory = BASE_TASK_BYTES + imp.buffer_bytes + 4 * imp.block_size * body.itemsize
+
+    def done(job, _res):
+        if imp.progress:
+            imp.progress("tiles", int(plan.parts[job.part].own))
+
+    out = imp.executor.map(write_part, jobs, memory=memory, progress=done)
+    return dict(zip(plan.leaves(), out)), len(skip)
+
+
+def _write_owner_rows(imp: _Import, root, n: int, plan: PartPlan, results: dict[int, dict]) -> None:
+    ig = root.require_group("index")
+    rows = min(n, schema.INDEX_CHUNK_ROWS)
+    for name in ("owner", "row"):
+        ig.create_array(name, shape=(n,), dtype="int32", chunks=(rows,), compressors=schema.compressors(),
+                        fill_value=-1, overwrite=True)
+    leaves = plan.leaves()
+    cum = {p: np.concatenate([[0], np.cumsum(results[p]["hist"])]) for p in leaves}
+    n_chunks = -(-n // schema.INDEX_CHUNK_ROWS)
+    url = _task_url(imp.partial)
+    jobs = []
+    for c0 in range(0, n_chunks, INDEX_TASK_CHUNKS):
+        c1 = min(n_chunks, c0 + INDEX_TASK_CHUNKS)
+        parts = [(p, int(cum[p][c0]), int(cum[p][c1] - cum[p][c0])) for p in leaves if cum[p][c1] > cum[p][c0]]
+        jobs.append(IndexJob(c0 * schema.INDEX_CHUNK_ROWS, min(n, c1 * schema.INDEX_CHUNK_ROWS), parts, url,
+                             imp.partial.storage_options or None, imp.spill))
+
+    def done(job, _res):
+        if imp.progress:
+            imp.progress("index", job.hi - job.lo)
+
+    imp.executor.map(write_index, jobs, memory=BASE_TASK_BYTES + 40 * INDEX_TASK_CHUNKS * schema.INDEX_CHUNK_ROWS,
+                     progress=done)
+
+
+def _tile_index(tree: KdTree, plan: PartPlan, results: dict[int, dict]) -> TileIndex:
+    cat = {k: np.concatenate([results[p][k] for p in plan.leaves()])
+           for k in ("centre_lo", "centre_hi", "bounds_lo", "bounds_hi", "max_scale", "ghost_count", "draw_lo",
+                     "draw_hi", "draw_max_scale")}
+    nodes = tree.tile_nodes
+    return TileIndex(tree.count[nodes], nodes, tree.cell_lo[nodes], tree.cell_hi[nodes], **cat)
+
+
+def _finish(imp: _Import, root, attrs: dict, index: TileIndex, final: Location) -> None:
+    """Tile index, spill removed, ``complete``, consolidated metadata, rename into place."""
+    ig = root.require_group("index")
+    for name, arr in index.to_arrays().items():
+        _write_small(ig, name, arr)
+    imp.spill.remove()
+    _set_stage(root, attrs, complete=True, stage="complete")
+    _consolidate(imp.partial)
+    if imp.partial.url == final.url:  # in place (object stores)
+        return
+    if final.any_exists():
+        old = final.with_suffix(f".old-{os.getpid()}")
+        final.rename_to(old)
+        imp.partial.rename_to(final)
+        old.remove()
+    else:
+        imp.partial.rename_to(final)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the import
+# ---------------------------------------------------------------------------------------------------------
 
 
 def import_scene(
@@ -440,163 +404,67 @@ def import_scene(
     storage_options: dict | None = None,
     overwrite: bool = False,
     progress: ProgressFn | None = None,
+    executor: ImportExecutor | None = None,
+    part_rows: int = DEFAULT_PART_ROWS,
+    sample_rows: int = DEFAULT_SAMPLE_ROWS,
 ) -> ImportResult:
     """Tile ``source`` (a scene file, or a scene in memory) into the store ``out`` (path or fsspec URL).
 
     Atomic and resumable (module docstring). ``out`` existing and complete for the same inputs: nothing
-    to do ("up to date"); existing otherwise: QGInputError unless ``overwrite``.
+    to do ("up to date"); existing otherwise: QGInputError unless ``overwrite``. ``executor``: where the
+    per-part tasks run (default ``LocalTasks()``; ``executors.RayTasks`` for a cluster, which must then
+    reach ``source`` and ``out`` by the same names). ``part_rows``: target rows of a part (one task's
+    memory); ``sample_rows``: rows of the sample the top of the tree is chosen on.
     """
     t0 = time.perf_counter()
     if int(max_per_tile) < 1:
         raise QGInputError(None, f"--max-per-tile must be >= 1, got {max_per_tile}")
+    if int(part_rows) < 1 or int(sample_rows) < 2:
+        raise QGInputError(None, f"part_rows must be >= 1 and sample_rows >= 2, got {part_rows}, {sample_rows}")
     k = int(max_per_tile)
     final = parse_location(out, storage_options)
-    src = _Source(source, block_size)
-    lab = None if labels is None else _Labels(labels)
+    src = SceneSource(source, block_size)
+    lab = None if labels is None else LabelSource(labels)
     want = _wanted(src, lab, k)
+    done = _up_to_date(final, want, overwrite)
+    if done is not None:
+        return ImportResult(final.url, int(done["n_gaussians"]), int(done["n_tiles"]), k, "up to date", 0,
+                            time.perf_counter() - t0, int(done.get("n_parts", 1)))
+    partial = final if not final.can_rename else final.with_suffix(schema.PARTIAL_SUFFIX)
+    imp = _Import(src, lab, want, k, partial, SpillStore(_task_url(partial), partial.storage_options or None),
+                  executor or LocalTasks(), int(block_size), int(buffer_bytes), max(int(part_rows), k),
+                  int(sample_rows), progress)
 
-    in_place = not final.can_rename
-    partial = final if in_place else final.with_suffix(schema.PARTIAL_SUFFIX)
-    if final.exists():
-        attrs = read_root_attrs(final)
-        complete = bool(attrs and attrs.get("complete"))
-        if complete and not overwrite:
-            if _same_plan(attrs, want):
-                return ImportResult(final.url, int(attrs["n_gaussians"]), int(attrs["n_tiles"]), k,
-                                    "up to date", 0, time.perf_counter() - t0)
-            raise QGInputError(final.url, "already exists (pass --overwrite to replace it)")
-        if not in_place and not overwrite:
-            raise QGInputError(final.url, "already exists (pass --overwrite to replace it)")
-        if in_place and complete:  # overwrite of a complete in-place store: start over
-            final.remove()
-    elif final.any_exists() and (not in_place or not partial.exists()):
-        raise QGInputError(final.url, "already exists and is not a tile store (remove it first)")
-
-    # ---- plan: resume it or make it
-    root, tree, plan = None, None, None
-    if partial.exists():
-        attrs = read_root_attrs(partial)
-        if _same_plan(attrs, want) and attrs.get("stage") == "tiles":
-            try:
-                root = _open_group(partial, "r+")
-                tree = _load_tree(root)
-                ghost_counts = np.asarray(root["index"]["tile_ghost_count"][...], np.int64)
-                plan = attrs
-            except Exception:  # unreadable plan: start over
-                root = tree = plan = None
-    if plan is None:
-        partial.remove()
-        pos, ext, idx, columns = _collect_centres(src, progress)
-        n = pos.shape[0]
+    clock = _StageClock()
+    resumed = _resumable(imp)
+    if resumed is None:
+        attrs, plan, sv = _plan(imp)
+    else:
+        (attrs, plan), sv = resumed, None
         if lab is not None:
-            lab.check(n)
-        tree = build_kdtree(pos, k, extents=ext, index=idx, overwrite=True)
-        ghost_counts = _count_ghosts(tree, pos, ext[:, 3], idx)
-        del pos, ext, idx
-        rb = schema.row_bytes(columns["sh_coeffs"], labels=lab is not None, normals=columns["has_normals"],
-                              n_extra=len(columns["extra"]))
-        plan = {
-            "format": schema.FORMAT, "version": schema.VERSION, "complete": False, "stage": "plan",
-            "n_gaussians": int(n), "n_tiles": tree.n_tiles, **want, **columns,
-            "has_labels": lab is not None,
-            "chunk_rows": _chunk_rows(int(tree.tile_counts.max()), tree.n_tiles, rb, buffer_bytes),
-            "kd_depth": tree.depth, "ghost_sigmas": GHOST_SIGMAS,
-            "bounds": "tile_bounds_*: union of the exact axis-aligned boxes of the 3-sigma ellipsoids",
-        }
-        root = _open_group(partial, "w")
-        root.update_attributes({schema.ROOT_ATTR: plan})
-        ig = root.require_group("index")
-        for name, arr in tree.to_arrays().items():
-            _write_small(ig, name, arr)
-        _write_small(ig, "tile_ghost_count", ghost_counts)
-        plan = {**plan, "stage": "tiles"}
-        root.update_attributes({schema.ROOT_ATTR: plan})
-    elif lab is not None:
-        lab.check(int(plan["n_gaussians"]))
+            lab.check(int(attrs["n_gaussians"]))
+    clock.lap("plan")
+    root = _open_group(partial, "r+")
+    built = _build(imp, attrs, plan, sv)
+    tree, attrs, offsets = _write_tree(root, attrs, plan, built, imp.buffer_bytes)
+    clock.lap("build")
+    results, kept = _write_tiles(imp, root, attrs, plan, built, offsets)
+    clock.lap("tiles")
+    n = int(attrs["n_gaussians"])
+    _write_owner_rows(imp, root, n, plan, results)
+    clock.lap("index")
+    _finish(imp, root, attrs, _tile_index(tree, plan, results), final)
+    clock.lap("finish")
+    return ImportResult(final.url, n, tree.n_tiles, k, "resumed" if kept else "written", kept,
+                        time.perf_counter() - t0, len(plan.leaves()), clock.seconds)
 
-    n = int(plan["n_gaussians"])
-    n_tiles = tree.n_tiles
-    skip = _complete_tiles(root, n_tiles)
-    resumed = len(skip)
-    writer = _TileWriter(root, plan, tree, ghost_counts, skip)
-    ig = root.require_group("index")
-    owner_a = ig.create_array("owner", shape=(n,), dtype="int32", chunks=(min(n, schema.INDEX_CHUNK_ROWS),),
-                              compressors=schema.compressors(), fill_value=-1, overwrite=True)
-    row_a = ig.create_array("row", shape=(n,), dtype="int32", chunks=(min(n, schema.INDEX_CHUNK_ROWS),),
-                            compressors=schema.compressors(), fill_value=-1, overwrite=True)
-    stats = StatsAccumulator(n_tiles)
-    seen = np.zeros(n_tiles, np.int64)
-    g_seen = np.zeros(n_tiles, np.int64)
-    rows_done = 0
 
-    # ---- pass 2
-    for lo, block in src.blocks():
-        b = len(block)
-        if lo + b > n:
-            raise QGInputError(src.path, "the scene changed during the import (more vertices than in pass 1)")
-        src_idx = np.arange(lo, lo + b, dtype=np.int64)
-        owner = tree.route(block.positions, src_idx)
-        order, tiles, starts = group_by_tile(owner, n_tiles)
-        counts = np.diff(starts)
-        sblock = block.subset(order)
-        stats.add_sorted(tiles, starts[:-1], sblock)
-        ranks = np.arange(b) - np.repeat(starts[:-1], counts) + np.repeat(seen[tiles], counts)
-        row = np.empty(b, np.int32)
-        row[order] = ranks
-        owner_a[lo: lo + b] = owner
-        row_a[lo: lo + b] = row
-        lab_b = None if lab is None else lab.block(lo, lo + b)[order]
-        g_rows, g_tiles = ghost_pairs(tree, block.positions, block.scales, src_idx, owner)
-        shared = np.zeros(b, np.uint8)
-        shared[g_rows] = 1
-        stats.add_ghosts(g_tiles, block.positions[g_rows], block.scales[g_rows])
-        cols = _tile_columns(sblock, src_idx[order], lab_b, shared[order], plan)
-        for j, t in enumerate(tiles):
-            s, e = int(starts[j]), int(starts[j + 1])
-            seen[t] += e - s
-            if seen[t] > writer.counts[(int(t), 0)]:
-                raise QGInputError(src.path, "the scene changed during the import (tile counts differ from pass 1)")
-            writer.add((int(t), 0), {name: np.array(v[s:e]) for name, v in cols.items()})
-        if len(g_rows):
-            g_order = np.lexsort((g_rows, g_tiles))
-            g_rows, g_tiles = g_rows[g_order], g_tiles[g_order]
-            gb = block.subset(g_rows)
-            gcols = {"positions": gb.positions, "scales": gb.scales, "quats": gb.quats, "opacity": gb.opacity,
-                     "sh": gb.sh, "source_index": src_idx[g_rows]}
-            cuts = np.flatnonzero(np.diff(g_tiles)) + 1
-            for s, e in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [len(g_tiles)]])):
-                t = int(g_tiles[s])
-                g_seen[t] += e - s
-                if g_seen[t] > writer.counts[(t, 1)]:
-                    raise QGInputError(src.path, "the scene changed during the import (ghost counts differ)")
-                writer.add((t, 1), {name: np.array(v[s:e]) for name, v in gcols.items()})
-        writer.flush_over_budget(buffer_bytes)
-        rows_done = lo + b
-        if progress:
-            progress("tiles", b)
-        del sblock, cols, block
-    if rows_done != n or np.any(seen != tree.tile_counts) or np.any(g_seen != ghost_counts):
-        raise QGInputError(src.path, f"the scene changed during the import ({rows_done} vertices, expected {n})")
-    for key in list(writer.buffers):  # nothing should be left; flush defensively
-        writer.flush(key, full=True)
-    incomplete = writer.unfinished()
-    if incomplete:
-        raise RuntimeError(f"tiles {incomplete[:5]} were not fully written")
+class _StageClock:
+    def __init__(self):
+        self.t = time.perf_counter()
+        self.seconds: dict[str, float] = {}
 
-    # ---- finish: index, marker, consolidation, rename
-    ig = root.require_group("index")
-    for name, arr in stats.index(tree).to_arrays().items():
-        _write_small(ig, name, arr)
-    done = {**plan, "complete": True, "stage": "complete"}
-    root.update_attributes({schema.ROOT_ATTR: done})
-    _consolidate(partial)
-    if not in_place:
-        if final.any_exists():
-            old = final.with_suffix(f".old-{os.getpid()}")
-            final.rename_to(old)
-            partial.rename_to(final)
-            old.remove()
-        else:
-            partial.rename_to(final)
-    return ImportResult(final.url, n, n_tiles, k, "resumed" if resumed else "written", resumed,
-                        time.perf_counter() - t0)
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.seconds[stage] = round(now - self.t, 3)
+        self.t = now
