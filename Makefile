@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 # The CPU build of torch (the torch backend of the rasterizer; GPU support is optional). On this project's
 # machines `pip install torch==2.13.0` takes a local CPU wheel; elsewhere pick a CPU/CUDA build yourself.
 TORCH_SPEC ?= torch==2.13.0
-EXTRAS ?= test,torch,segment,store,ray
+EXTRAS ?= test,torch,segment,sam,serve,store,ray
 DEMO_DIR ?= out/demo
 DEMO_GAUSSIANS ?= 300000
 

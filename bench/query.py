@@ -12,8 +12,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import platform
 import resource
 import subprocess
 import sys
@@ -40,17 +38,9 @@ from qg_dist.segment.annotations import AnnotationSegmenter, match_instances  # 
 from qg_dist.segment.base import SegView  # noqa: E402
 from qg_dist.segment.degrade import Degradation  # noqa: E402
 from qg_dist.sources import MemorySource  # noqa: E402
+from hostinfo import machine  # noqa: E402
 
 DEGRADED = Degradation(dilate=4, drop=0.2, blobs=2, seed=0)
-
-
-def machine() -> str:
-    cpu = ""
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return f"{platform.machine()}, {os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, {time.strftime('%Y-%m-%d')}"
 
 
 def ensure_scene(kind: str, n: int, data: Path, **kw) -> Path:
@@ -82,7 +72,7 @@ def quality(args) -> None:
     gts = {q: np.flatnonzero(np.isin(labels, match_instances(inst, q))) for q in queries}
     print(f"## Retrieval quality: city, {len(scene):,} Gaussians, {len(queries)} queries, {len(views)} query views, "
           f"{len(held)} held-out views\n")
-    print(f"Machine: {machine()}. Command: `python bench/query.py quality --gaussians {args.gaussians:g} "
+    print(f"Machine: {machine()}, {time.strftime('%Y-%m-%d')}. Command: `python bench/query.py quality --gaussians {args.gaussians:g} "
           f"--queries {args.queries}`. Render of the query views (label channels in the same pass) {t_render:.1f} s.\n")
     print("Queries: " + ", ".join(f'"{q}"' for q in queries) + "\n")
 
@@ -169,8 +159,8 @@ def _timed(cmd: list[str]) -> float:
 
 
 def speed(args) -> None:
-    data = Path(args.data)
-    ensure_scene("indoor", int(args.gaussians), data, width=512, height=512, n_cameras=28)
+    data = Path(args.data or ROOT / "bench" / "out" / f"{args.kind}-speed-{int(args.gaussians)}")
+    ensure_scene(args.kind, int(args.gaussians), data, width=512, height=512, n_cameras=28)
     cams = read_cameras_json(data / "cameras.json")
     q_idx = query_view_indices(len(cams), limit=24)
     if len(q_idx) < 24:
@@ -188,8 +178,8 @@ def speed(args) -> None:
     batch = _timed(qg + ["batch", str(data / "scene.ply"), "--queries", str(qfile)] + common + [str(data / "batch")])
     run = json.loads((data / "batch" / "run.json").read_text())
     w, h = cams[q_idx[0]].width, cams[q_idx[0]].height
-    print(f"## Speed: indoor, {run['n_gaussians']:,} Gaussians, {len(run['query_views'])} views at {w}x{h}\n")
-    print(f"Machine: {machine()}. Command: `python bench/query.py speed --gaussians {args.gaussians:g}`. "
+    print(f"## Speed: {args.kind}, {run['n_gaussians']:,} Gaussians, {len(run['query_views'])} views at {w}x{h}\n")
+    print(f"Machine: {machine()}, {time.strftime('%Y-%m-%d')}. Command: `python bench/query.py speed --kind {args.kind} --gaussians {args.gaussians:g}`. "
           "Each figure is the wall time of a fresh `qg` process (imports, numba cache load, scene load, render, "
           "segment, lift, fuse, cluster, complete, write outputs).\n")
     print("| run | seconds |")
@@ -198,6 +188,11 @@ def speed(args) -> None:
     print(f"| `qg batch` of {len(queries)} queries | {batch:.2f} |")
     print(f"| batch / cold query | {batch / np.median(colds):.2f}x |")
     print(f"| batch render of the {len(run['query_views'])} views (once) | {run['render_seconds']:.2f} |")
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(data / "batch" / "instances.parquet").to_pylist()
+    per = {s: sum(r[f"time_{s}_s"] for r in t) for s in ("segment", "lift", "fusion", "cluster", "completion")}
+    print("| batch stage sums (s) | " + ", ".join(f"{k} {v:.2f}" for k, v in per.items()) + " |")
 
 
 def main() -> None:
@@ -209,8 +204,9 @@ def main() -> None:
     a.add_argument("--data", default=str(ROOT / "bench" / "out" / "city6"))
     a.set_defaults(fn=quality)
     b = sub.add_parser("speed")
+    b.add_argument("--kind", choices=["indoor", "city", "street"], default="indoor")
     b.add_argument("--gaussians", type=float, default=1e5)
-    b.add_argument("--data", default=str(ROOT / "bench" / "out" / "indoor5"))
+    b.add_argument("--data", default=None, help="scene folder (default bench/out/<kind>-speed-<N>)")
     b.set_defaults(fn=speed)
     args = p.parse_args()
     args.fn(args)

@@ -54,14 +54,10 @@ class ViewsConfig:
     width: int = _f(512, "image width in pixels", ge=8, le=16384)
     height: int = _f(512, "image height in pixels", ge=8, le=16384)
     fov_deg: float = _f(60.0, "horizontal field of view in degrees", gt=0.0, lt=180.0)
-    up: tuple[float, float, float] = _f((0.0, 0.0, 1.0), "world up of generated views (COLMAP/Inria captures: often [0, -1, 0])")
+    up: tuple[float, float, float] = _f((0.0, 0.0, 0.0), "world up of generated views: [0, 0, 0] estimates it (from the cameras when given, else from the scene: qg_dist/cameras/up.py); any other vector is used as it is (COLMAP/Inria captures: often [0, -1, 0])")
     robust_bounds: float = _f(0.01, "generated views frame the centres' [q, 1 - q] quantile box (ignores floaters)",
                               ge=0.0, lt=0.5)
 
-    def check(self) -> str | None:
-        if not any(self.up):
-            return "views.up = [0, 0, 0]: the up direction must be a non-zero vector"
-        return None
 
 
 @dataclass
@@ -72,10 +68,14 @@ class QueryConfig:
     views: int = _f(0, "query views used (evenly spaced among the non-held-out cameras); 0 = all of them", ge=0)
     purity: float = _f(0.5, "drop candidates winning less than this share of their pixels inside the masks (0: off)",
                        ge=0.0, le=1.0)
+    boundary_band: int = _f(-1, "pixels just outside a mask that count as no evidence against a Gaussian (-1: auto, max(2, long side / 160); 0: none)",
+                            ge=-1)
     fusion: bool = _f(True, "temporal fusion across views (false: union of the lifted sets)")
     eta: float = _f(1.5, "fusion threshold tau_t = eta * median mean-distance of the view's candidates", gt=0.0)
     reject_cap: float = _f(0.5, "fusion never rejects more than this share of a view's candidates", ge=0.0, le=1.0)
     max_voxels: int = _f(4096, "voxels of the mean-distance estimator (error bound shrinks as it grows)", ge=8)
+    consistency: float = _f(0.5, "keep the clustered instance's Gaussians (and completion's additions) whose centres project into the masks, grown by the band, in at least this share of the views that show the instance (0: off)",
+                            ge=0.0, le=1.0)
     cluster: str = _f("multi-stage", "multi-stage (the method), hdbscan (single-pass ablation) or none",
                       choices=("multi-stage", "hdbscan", "none"))
     phase1_select: str = _f("views", "phase 1 keeps the largest cluster among those lifted by enough views (views) or the largest (size, the paper)",
@@ -85,14 +85,17 @@ class QueryConfig:
     knn_k: int = _f(8, "k of the k-NN distance that adapts the DBSCAN eps to the point density", ge=1)
     eps_quantile: float = _f(0.9, "phase 1: eps = this quantile of the k-NN distances", gt=0.0, le=1.0)
     min_samples: int = _f(9, "phase 1 and 2 DBSCAN min_samples (knn_k + 1: a point whose k-NN distance is <= eps is core)", ge=1)
+    phase2_select: str = _f("supported", "phases 2 and 3 drop the sub-clusters lifted by too few views (supported) or keep the tightest sub-cluster, then the largest (tightest, the paper)",
+                            choices=("supported", "tightest"))
     split_factor: float = _f(0.5, "phase 2 splits C1 with eps = split_factor * eps1", gt=0.0, le=1.0)
-    min_sub_fraction: float = _f(0.1, "phase 2 candidates hold at least this share of C1", ge=0.0, le=1.0)
+    min_sub_fraction: float = _f(0.1, "phase 2 (tightest): candidates hold at least this share of C1", ge=0.0, le=1.0)
     strict_quantile: float = _f(0.85, "phase 3: eps = this quantile of the k-NN distances inside C2", gt=0.0, le=1.0)
     strict_min_samples: int = _f(9, "phase 3 DBSCAN min_samples", ge=1)
     hdbscan_min_cluster_size: int = _f(20, "min_cluster_size of the HDBSCAN ablation", ge=2)
     completion: bool = _f(True, "add Gaussians inside the instance's closed voxel hull that no view argues against")
-    completion_hull: str = _f("convex", "completion region: voxel (closed, dilated voxel hull) or convex (convex hull, grown by the dilation)",
-                              choices=("voxel", "convex"))
+    completion_hull: str = _f("auto", "completion region: voxel (closed, dilated voxel hull), convex (convex hull, grown by the dilation), box (the oriented bounding box, grown by the dilation) or auto (box when at most completion_few_views views show the instance: a shell seen from one side; else convex)",
+                              choices=("voxel", "convex", "box", "auto"))
+    completion_few_views: int = _f(4, "completion_hull auto: an instance shown by at most this many views gets the box", ge=0)
     completion_resolution: int = _f(96, "voxels along the instance's longest side for the completion hull", ge=2, le=1024)
     completion_dilate: int = _f(1, "voxels the hull is grown by (thin parts, second surface layers)", ge=0)
     multi_min_size: int = _f(30, "--multi: smallest phase-1 cluster returned as an instance (Gaussians)", ge=1)
@@ -103,8 +106,10 @@ class QueryConfig:
 class SegmentConfig:
     """2D segmenters and mask degradations."""
 
-    segmenter: str = _f("annotations", "annotations (ground truth of labelled scenes), masks (PNG folder) or grounded-sam",
-                        choices=("annotations", "masks", "grounded-sam"))
+    segmenter: str = _f("annotations", "annotations (ground truth of labelled scenes), masks (PNG folder), grounded-sam, or none (no text queries: qg serve answers clicks only)",
+                        choices=("annotations", "masks", "grounded-sam", "none"))
+    mask_model: str = _f("none", "annotations: none (the true masks) or sam (each true mask replaced by the SAM mask of its box: a perfect detector, a real segmenter; needs --sam-model)",
+                         choices=("none", "sam"))
     mask_dilate: int = _f(0, "annotations: dilate every mask by this many pixels", ge=0)
     mask_erode: int = _f(0, "annotations: erode every mask by this many pixels", ge=0)
     mask_drop: float = _f(0.0, "annotations: probability of losing a view's mask", ge=0.0, le=1.0)
@@ -112,6 +117,24 @@ class SegmentConfig:
     mask_seed: int = _f(0, "annotations: seed of the degradations", ge=0)
     box_threshold: float = _f(0.3, "grounded-sam: Grounding DINO box score threshold", ge=0.0, le=1.0)
     text_threshold: float = _f(0.25, "grounded-sam: Grounding DINO text threshold", ge=0.0, le=1.0)
+
+
+@dataclass
+class SelectConfig:
+    """Click to select (qg select, qg serve): the clicked view's SAM mask lifted to a seed, prompted into the other views."""
+
+    views: int = _f(12, "most query views SAM is prompted in besides the clicked one (those where the seed shows most, spread around it; 0: every view that sees it)", ge=0)
+    rounds: int = _f(2, "propagation rounds: each later one prompts the views not yet masked from the seed grown by the masks so far", ge=1, le=4)
+    points: int = _f(4, "positive points per prompted view, spread over the pixels the seed wins there", ge=1, le=16)
+    negatives: int = _f(2, "negative points per prompted view, on what the clicked view left outside its mask", ge=0, le=16)
+    min_pixels: int = _f(24, "a view is prompted only where the seed shows on at least this many pixels", ge=1)
+    min_iou: float = _f(0.7, "a view's mask is kept only when SAM's predicted IoU reaches this", ge=0.0, le=1.0)
+    min_recall: float = _f(0.6, "... and it covers at least this share of the pixels the seed shows on", ge=0.0, le=1.0)
+    max_negative: float = _f(0.15, "... and at most this share of it lies on what the clicked view left outside", ge=0.0, le=1.0)
+    max_swallow: float = _f(0.5, "... and it covers at most this share of those pixels away from the seed", ge=0.0, le=1.0)
+    max_growth: float = _f(4.0, "... and its area is at most this many times the box around the pixels the seed shows on", gt=0.0)
+    near: float = _f(0.08, "where the seed's own pixels are too few: a visible Gaussian within this share of the seed's extent of a seed Gaussian counts as the seed's (its far side seen through)", ge=0.0, le=1.0)
+    support: int = _f(2, "a Gaussian joins the grown seed when this many kept masks lift it", ge=1)
 
 
 @dataclass
@@ -147,6 +170,7 @@ class Config:
     views: ViewsConfig = field(default_factory=ViewsConfig)
     query: QueryConfig = field(default_factory=QueryConfig)
     segment: SegmentConfig = field(default_factory=SegmentConfig)
+    select: SelectConfig = field(default_factory=SelectConfig)
     run: RunConfig = field(default_factory=RunConfig)
     ray: RayConfig = field(default_factory=RayConfig)
 

@@ -70,8 +70,8 @@ def test_rules_across_fields_and_good_values():
                                      "views": {"up": [0, -1, 0]}}, "x")
     assert cfg.render.device == "cuda:1" and cfg.query.eta == 2.0 and isinstance(cfg.query.eta, float)
     assert cfg.views.up == (0.0, -1.0, 0.0)
-    with pytest.raises(QGInputError, match="non-zero"):
-        apply_overrides(Config(), {"views": {"up": [0, 0, 0]}}, "x")
+    assert Config().views.up == (0.0, 0.0, 0.0)  # the default: estimated (qg_dist/cameras/up.py)
+    assert apply_overrides(cfg, {"views": {"up": [0, 0, 0]}}, "x").views.up == (0.0, 0.0, 0.0)
 
 
 def test_set_assignments_parse_toml_values():

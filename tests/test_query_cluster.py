@@ -68,3 +68,25 @@ def test_hdbscan_baseline_and_degenerate_inputs():
     assert multi_stage(np.zeros((3, 3)))[0].tolist() == [0, 1, 2]
     assert multi_stage(np.zeros((50, 3)))[0].size == 50  # all identical: kNN scale 0, keep all
     assert dbscan(np.empty((0, 3)), 1.0, 3).size == 0
+
+
+def test_an_elongated_object_survives_phases_2_and_3_when_the_views_support_it():
+    """A pole (a thin line of Gaussians) with a compact head: halving eps breaks the pole into pieces, and
+    the paper's SelectTightest keeps one compact piece; the view-supported phases keep every piece the
+    views lift, and still drop a blob only one view lifted."""
+    from qg_dist.config import QueryConfig
+
+    rng = np.random.default_rng(3)
+    pole = np.c_[rng.normal(0, 0.03, 70), rng.normal(0, 0.03, 70), np.linspace(0, 7, 70)]
+    head = rng.normal((0.3, 0, 7.1), 0.08, (25, 3))
+    blob = rng.normal((0.0, 0.0, 3.0), 0.05, (30, 3)) + (0.5, 0, 0)  # touching the pole, lifted once
+    pts = np.concatenate([pole, head, blob])
+    obj = np.arange(95)
+    hits = [obj[rng.random(95) < 0.8] for _ in range(12)] + [np.arange(95, 125)]
+    q = QueryConfig()
+    idx, _ = multi_stage(pts, ClusterParams.of(q), view_hits=hits)
+    assert np.isin(obj, idx).mean() > 0.9 and not np.isin(np.arange(95, 125), idx).any()
+    import dataclasses
+
+    tight, _ = multi_stage(pts, ClusterParams.of(dataclasses.replace(q, phase2_select="tightest")), view_hits=hits)
+    assert np.isin(obj, tight).mean() < 0.6  # what the issue measured on thin lamps

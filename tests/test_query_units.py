@@ -104,3 +104,71 @@ def test_sparse_view_candidates_equal_plain_votes():
         assert c.has_mask == bool(mask.any()) and (c.mask == mask).all()
         for f in ("ids", "inside", "outside"):
             np.testing.assert_array_equal(getattr(a, f), getattr(c.votes(), f))
+
+
+def test_boundary_band_is_the_ring_just_outside_the_mask():
+    from qg_dist.query.lift import auto_band, boundary_band
+
+    mask = np.zeros((12, 14), bool)
+    mask[4:7, 5:9] = True
+    ring = boundary_band(mask, 2)
+    assert not (ring & mask).any()
+    assert ring.sum() == (3 + 4) * (4 + 4) - 12  # the mask grown by a 5x5 square, minus the mask
+    assert not boundary_band(mask, 0).any() and not boundary_band(np.zeros_like(mask), 3).any()
+    assert auto_band(320, 240) == 2 and auto_band(960, 540) == 6 and auto_band(1920, 1080) == 12
+
+
+def test_band_pixels_are_no_evidence_against_and_thin_masks_weigh_nothing():
+    from qg_dist.cameras.model import Camera
+    from qg_dist.query.candidates import ViewCandidates
+    from qg_dist.query.lift import negative_weight
+    from qg_dist.query.views import RenderedView
+
+    max_id = np.full((20, 20), 9)
+    max_id[5:15, 5:15] = 1  # Gaussian 1 covers a 10x10 square, 9 the rest
+    max_id[5:15, 15:17] = 1  # ... and a 2-pixel strip beside it
+    view = RenderedView(0, Camera.look_at("a", (0, -5, 0), (0, 0, 0), width=20, height=20), np.zeros((20, 20, 3)),
+                        max_id, np.zeros((20, 20), np.float32))
+    mask = np.zeros((20, 20), bool)
+    mask[5:15, 5:15] = True
+    plain = ViewCandidates.of_view(view, mask, band=0).votes()
+    banded = ViewCandidates.of_view(view, mask, band=2).votes()
+    assert plain.outside[plain.ids == 1][0] == 20 and banded.outside[banded.ids == 1][0] == 0
+    assert banded.inside[banded.ids == 1][0] == 100
+    # a mask that is all boundary (a 2-pixel line with a 2-pixel band) says nothing about what lies beyond it
+    line = np.zeros((20, 20), bool)
+    line[10:12, 2:18] = True
+    assert negative_weight(line, 2) == 0.0 and negative_weight(mask, 2) == 1.0
+    assert 0.0 < negative_weight(mask, 3) < 1.0  # 4 erosions leave it non-empty: radius 4 against a band of 3
+    assert ViewCandidates.of_view(view, line, band=2).votes().outside.max() == 0
+
+
+def test_box_completion_takes_the_oriented_box_of_a_rotated_shell():
+    """The oriented box of an open shell (a cuboid's top and one side, seen from few views) holds the shell,
+    reaches the cuboid's hidden far underside (which the shell's convex hull cuts off), moves with the scene
+    (same members after a rotation and a shift) and takes nothing far outside the cuboid."""
+    from qg_dist.query.complete import box_members, convex_members
+
+    rng = np.random.default_rng(3)
+    top = rng.uniform(0, 1, (400, 3)) * [4, 2, 0] + [0, 0, 1]
+    side = rng.uniform(0, 1, (200, 3)) * [4, 0, 1]
+    shell = np.concatenate([top, side])
+    under = np.array([[2.0, 1.8, 0.1]])  # the underside, far from the seen side
+    outside = rng.uniform(-1, 1, (500, 3)) + [2, 1, 0.5]
+    outside = outside[np.max(np.abs(outside - [2, 1, 0.5]) / [2.8, 1.8, 1.3], axis=1) > 1]  # well outside
+    cand = np.concatenate([under, shell, outside])
+    got = box_members(shell, cand, margin=0.05)
+    assert got[0] and got[1:1 + len(shell)].all() and not got[1 + len(shell):].any()
+    assert not convex_members(shell, under, margin=0.05)[0]  # what the box adds over the convex hull
+
+    # a cuboid's whole surface rotated in the scene: boxed on its own axes (its principal axes), not on the
+    # scene's, so a point just past its end is out although the scene-axes box would take it
+    c, s = np.cos(0.5), np.sin(0.5)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    size = np.array([4.0, 2.0, 1.0])
+    faces = rng.uniform(0, 1, (3000, 3)) * size
+    axis = rng.integers(0, 3, len(faces))  # each point pushed onto one of the two faces across that axis
+    faces[np.arange(len(faces)), axis] = np.where(rng.random(len(faces)) < 0.5, 0.0, size[axis])
+    probe = np.array([[4.3, 1.0, 0.5], [3.9, 1.0, 0.5], [2.0, 2.4, 0.5]])  # past the end, inside, past a side
+    inside = box_members(faces @ rot.T, probe @ rot.T, margin=0.05)
+    assert inside.tolist() == [False, True, False]

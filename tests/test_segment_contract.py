@@ -39,7 +39,6 @@ def _annotations(indoor_small, tmp_path_factory, views):
 
 
 def _masks(indoor_small, tmp_path_factory, views):
-    from qg_dist.segment.annotations import AnnotationSegmenter
     from qg_dist.segment.masks import MaskFolderSegmenter
 
     ann, _ = _annotations(indoor_small, tmp_path_factory, views)

@@ -46,6 +46,11 @@ def _local_box(bounds_min, bounds_max, F: np.ndarray) -> tuple[np.ndarray, np.nd
     return loc.min(axis=0), loc.max(axis=0)
 
 
+def _corners(lo, hi) -> np.ndarray:
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
 def _check(width: int, height: int, fov_x_deg: float) -> None:
     if int(width) <= 0 or int(height) <= 0:
         raise ValueError("width and height must be positive")
@@ -53,30 +58,56 @@ def _check(width: int, height: int, fov_x_deg: float) -> None:
         raise ValueError("fov_x_deg must be in [1, 170]")
 
 
+def fit_distance(corners: np.ndarray, direction: np.ndarray, right: np.ndarray, down: np.ndarray, *,
+                 tan_x: float, tan_y: float, margin: float = 0.05) -> float:
+    """The smallest distance from the box centre (along -``direction``, the viewing direction) at which all
+    ``corners`` [8, 3] (relative to the centre) project inside the frame shrunk by ``margin`` on each side.
+    A corner o at camera depth D - o.d needs |o.r| <= (1 - margin) tan_x (D - o.d), the same for y."""
+    d, r, u = corners @ direction, np.abs(corners @ right), np.abs(corners @ down)
+    s = 1.0 - margin
+    return float(max(1e-6, np.max(d + r / (s * tan_x)), np.max(d + u / (s * tan_y))))
+
+
 def orbit_cameras(bounds_min, bounds_max, n: int, *, width: int, height: int, fov_x_deg: float = 60.0,
                   elevation_deg: float = 30.0, distance: float | None = None, start_azimuth_deg: float = 0.0,
-                  up=(0.0, 0.0, 1.0), name_prefix: str = "orbit", first_id: int = 0) -> list[Camera]:
+                  up=(0.0, 0.0, 1.0), fit: str = "sphere", name_prefix: str = "orbit",
+                  first_id: int = 0) -> list[Camera]:
     """``n`` cameras on a circle around the box centre, all looking at it.
 
-    distance: from the centre; default fits the box's bounding sphere in the narrower field of view
-    (with 10% margin). elevation_deg: angle above the plane normal to ``up``.
+    distance: from the centre; by default ``fit`` decides it: "sphere" fits the box's bounding sphere in
+    the narrower field of view (10% margin; one distance for every camera), "box" brings each camera as
+    close as its view of the box's 8 corners allows (8% margin: the box fills the frame from every side).
+    elevation_deg: angle above the plane normal to ``up``.
     """
     _check(width, height, fov_x_deg)
     if n < 0:
         raise ValueError("n must be >= 0")
+    if fit not in ("sphere", "box"):
+        raise ValueError(f"fit must be 'sphere' or 'box', got {fit!r}")
     F = up_frame(up)
     lo, hi = _local_box(bounds_min, bounds_max, F)
     c_loc = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo))
-    if distance is None:
-        tan_x = math.tan(math.radians(fov_x_deg) / 2)
+    tan_x = math.tan(math.radians(fov_x_deg) / 2)
+    if distance is None and fit == "sphere":
         half_min = math.atan(tan_x * min(1.0, height / width))
         distance = 1.1 * max(radius, 1e-6) / math.sin(half_min)
+    corners = _corners(bounds_min, bounds_max) - c_loc @ F
     el = math.radians(elevation_deg)
     cams = []
     for k in range(n):
         az = math.radians(start_azimuth_deg) + 2 * math.pi * k / max(n, 1)
-        off = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)]) * distance
+        unit = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        dist = distance
+        if dist is None:  # fit == "box": the camera axes of Camera.look_at for this direction
+            fwd = -(unit @ F)
+            right = np.cross(fwd, F[2])
+            if np.linalg.norm(right) < 1e-9:  # looking straight down: as Camera.look_at picks it
+                right = np.cross(fwd, [0.0, 1.0, 0.0] if abs(fwd[1]) < 0.9 else [1.0, 0.0, 0.0])
+            right /= np.linalg.norm(right)
+            dist = fit_distance(corners, fwd, right, np.cross(fwd, right), tan_x=tan_x,
+                                tan_y=tan_x * height / width, margin=0.08)
+        off = unit * dist
         eye = (c_loc + off) @ F
         cams.append(Camera.look_at(f"{name_prefix}_{k:04d}", eye, c_loc @ F, width=width, height=height,
                                    fov_x_deg=fov_x_deg, up=F[2], id=first_id + k))
@@ -235,12 +266,12 @@ def jitter_camera(cam: Camera, *, right: float = 0.0, lift: float = 0.0, forward
 def generate_views(kind: str, bounds_min, bounds_max, count: int, *, width: int, height: int,
                    fov_deg: float = 60.0, up=(0.0, 0.0, 1.0)) -> list[Camera]:
     """``count`` views of one kind (orbit, aerial, street) around a box: the fallback when a scene comes
-    without cameras.json."""
+    without cameras.json. Orbits frame the whole box in every view (``fit="box"``)."""
     if count < 1:
         raise ValueError("count must be >= 1")
     lo, hi = np.asarray(bounds_min, np.float64), np.asarray(bounds_max, np.float64)
     if kind == "orbit":
-        return orbit_cameras(lo, hi, count, width=width, height=height, fov_x_deg=fov_deg, up=up)
+        return orbit_cameras(lo, hi, count, width=width, height=height, fov_x_deg=fov_deg, up=up, fit="box")
     if kind == "aerial":
         headings = 4
         cells = max(1, math.ceil(count / headings))

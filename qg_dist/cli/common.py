@@ -42,21 +42,37 @@ def beside(scene_path: str, name: str) -> str | None:
 
 def load_views(cameras_path: str | None, source, views: ViewsConfig):
     """Cameras from an Inria cameras.json, or views generated around the bounds of the source's centres
-    (a strided sample: bounded cost at any N, read tile by tile for a store)."""
+    (a strided sample: bounded cost at any N, read tile by tile for a store), up along ``views.up`` or,
+    when that is [0, 0, 0], the up the scene rests on (qg_dist/cameras/up.py)."""
     if cameras_path:
         from qg_dist.cameras.inria_json import read_cameras_json
 
         return read_cameras_json(cameras_path)
     from qg_dist.cameras.generate import generate_views
+    from qg_dist.cameras.up import world_up
 
     q = views.robust_bounds
     sample = np.asarray(source.positions.sample(200_000), np.float64)
     lo, hi = np.quantile(sample, q, axis=0), np.quantile(sample, 1.0 - q, axis=0)
     try:
+        up, _ = world_up(views.up, points=sample)
         return generate_views(views.kind, lo, hi, views.count, width=views.width, height=views.height,
-                              fov_deg=views.fov_deg, up=views.up)
+                              fov_deg=views.fov_deg, up=up)
     except ValueError as exc:
         raise QGInputError(None, f"cannot generate views: {exc}") from None
+
+
+def views_up(views: ViewsConfig, cams, source) -> tuple[list[float], str]:
+    """(world up, where it came from: config, cameras or scene) of a job's views, for run.json and for
+    views made beside the query views (contact sheets)."""
+    from qg_dist.cameras.up import world_up
+
+    try:
+        pts = None if cams or any(views.up) else np.asarray(source.positions.sample(200_000), np.float64)
+        up, how = world_up(views.up, cams=cams, points=pts)
+    except ValueError as exc:
+        raise QGInputError(None, f"cannot tell the up direction: {exc}") from None
+    return [float(x) for x in up], how
 
 
 def positive_int(text: str) -> int:

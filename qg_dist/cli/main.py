@@ -10,7 +10,7 @@ from qg_dist import __version__
 from qg_dist.errors import QGInputError
 
 # subcommand name -> module under qg_dist.cli providing add_parser(subparsers) and run(args) -> int | None
-SUBCOMMANDS = ["synth", "render", "tile", "query", "eval", "demo", "submit"]
+SUBCOMMANDS = ["synth", "render", "tile", "query", "select", "serve", "eval", "demo", "submit"]
 
 
 def build_parser() -> argparse.ArgumentParser:

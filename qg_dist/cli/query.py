@@ -13,11 +13,17 @@ from qg_dist.errors import QGInputError
 def add_query_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cameras", help="Inria cameras.json (default: cameras.json beside the scene, else generated)")
     p.add_argument("--out", required=True, help="output folder: instances.parquet, <query>/instance_<rank>.ply, preview.png")
-    p.add_argument("--segmenter", choices=["annotations", "masks", "grounded-sam"])
+    p.add_argument("--segmenter", choices=["annotations", "masks", "grounded-sam", "none"])
     p.add_argument("--labels", help="annotations: labels.npy (default: beside the scene; a store carries its own)")
     p.add_argument("--instances", help="annotations: instances.json (default: beside the scene)")
     p.add_argument("--masks", help="masks: folder of <img_name>.png (or <query-slug>/<img_name>.png)")
     p.add_argument("--models", help="grounded-sam: local model folder (or QG_MODELS_DIR)")
+    p.add_argument("--sam-model", metavar="DIR",
+                   help="a SAM ONNX export (encoder.onnx, decoder.onnx; or QG_SAM_MODEL): used by grounded-sam in "
+                        "place of a transformers SAM, and by --mask-model sam")
+    p.add_argument("--mask-model", choices=["none", "sam"],
+                   help="annotations: none (the true masks) or sam: each true mask replaced by the SAM mask of its "
+                        "box (the evaluation arm 'perfect detector, real segmenter')")
     p.add_argument("--views", type=positive_int, help="use N evenly spaced query views (default: all non-held-out)")
     p.add_argument("--image-scale", type=float, default=1.0, metavar="F",
                    help="render the query views at F times the cameras' resolution (e.g. 0.5 for speed)")
@@ -66,14 +72,17 @@ def query_config(args):
         render={"backend": args.backend},
         query={"views": args.views, "cluster": args.cluster, "fusion": False if args.no_fusion else None,
                "completion": False if args.no_completion else None},
-        segment={"segmenter": args.segmenter, "mask_dilate": args.mask_dilate, "mask_erode": args.mask_erode,
+        segment={"segmenter": args.segmenter, "mask_model": args.mask_model,
+                 "mask_dilate": args.mask_dilate, "mask_erode": args.mask_erode,
                  "mask_drop": args.mask_drop, "mask_blobs": args.mask_blobs, "mask_seed": args.mask_seed},
         run={"executor": args.executor, "view_batch": args.view_batch, "tile_cache_mb": args.tile_cache_mb},
     )
 
 
-def open_session(args):
-    """The QuerySession a qg query / qg batch / qg serve command line describes (everything checked first)."""
+def open_session(args, *, text_segmenter: bool = True, resident: bool = False):
+    """The QuerySession a qg query / qg batch / qg select / qg serve command line describes (everything
+    checked first). ``text_segmenter=False``: none is made (qg select needs only the views); ``resident``:
+    a session made to stay (every view in memory, qg_dist/run/resident.py)."""
     from qg_dist.run.cache import RunCache
     from qg_dist.run.segmenters import SegmenterInputs, make_segmenter, segmenter_key
     from qg_dist.run.session import QuerySession
@@ -89,13 +98,17 @@ def open_session(args):
     if args.image_scale != 1.0:
         cams = [c.scaled(args.image_scale) for c in cams]
     inputs = SegmenterInputs(labels=args.labels, instances=args.instances or beside(args.scene, "instances.json"),
-                             masks_dir=args.masks, models_dir=args.models)
-    seg = make_segmenter(cfg, source, inputs)
+                             masks_dir=args.masks, models_dir=args.models, sam_model=args.sam_model)
     run_cache, seg_key = None, ""
     if not args.no_cache:
         run_cache = RunCache(args.cache or Path(args.out) / ".qg-cache", source.identity(), backend=cfg.render.backend)
+    seg = None
+    if text_segmenter:
+        seg = make_segmenter(cfg, source, inputs, store=None if run_cache is None else run_cache.embeddings)
+    if run_cache is not None and seg is not None:
         seg_key = segmenter_key(cfg, inputs, source)
-    return QuerySession(source, cams, cfg, seg, run_cache=run_cache, seg_key=seg_key, address=args.address)
+    return QuerySession(source, cams, cfg, seg, run_cache=run_cache, seg_key=seg_key, address=args.address,
+                        resident=resident)
 
 
 def _run(args, queries: list[str]) -> int:

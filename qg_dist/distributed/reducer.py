@@ -26,7 +26,8 @@ def _reduce_task(store_url: str, storage_options, text: str, totals: dict, spars
                  cache_bytes: int, multi: bool, timings: dict):
     with PeakSampler() as mem:
         store = open_store(store_url, storage_options=storage_options)
-        cands = [ViewCandidates(i, ids, cnt, bits, shape, totals[i]) for i, ids, cnt, bits, shape in sparse]
+        cands = [ViewCandidates(i, ids, cnt, bits, shape, totals[i], nids, ncnt, w, cam, band)
+                 for i, ids, cnt, bits, shape, nids, ncnt, w, cam, band in sparse]
         res = reduce_query(StorePositions(store, cache_bytes=cache_bytes), text, cands, cfg, multi=multi,
                            timings=timings)
     return text, res, mem.peak
@@ -48,7 +49,9 @@ def reduce_on_ray(store_url: str, texts: list[str], cands: dict, totals: dict, c
     cache_bytes = int(ray_cfg.reducer_cache_mb * (1 << 20))
     pending = []
     for text in texts:
-        sparse = [(i, c.in_ids, c.in_count, c.mask_bits, c.shape) for i in views for c in [cands[(text, i)]]]
+        sparse = [(i, c.in_ids, c.in_count, c.mask_bits, c.shape, c.near_ids, c.near_count, c.against, c.camera,
+                   c.band)
+                  for i in views for c in [cands[(text, i)]]]
         pending.append(task.remote(store_url, storage_options, text, totals_ref, sparse, cfg, cache_bytes,
                                    multi, timings or {}))
         while len(pending) >= limit:

@@ -10,7 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qg_dist.query.lift import Votes
+from qg_dist.cameras.model import Camera
+from qg_dist.query.consistency import ViewMask, view_mask
+from qg_dist.query.lift import Votes, boundary_band, negative_weight
 from qg_dist.query.views import RenderedView
 
 
@@ -30,7 +32,8 @@ class ViewTotals:
 @dataclass
 class ViewCandidates:
     """One query's evidence in one view: the Gaussians its mask's pixels vote for, with their pixel counts,
-    and the (degraded) mask, bit-packed. Sparse: a batch of many queries holds only what each mask hit."""
+    the pixels they win in the mask's boundary band (no evidence either way, qg_dist/query/lift.py), and the
+    (degraded) mask, bit-packed. Sparse: a batch of many queries holds only what each mask hit."""
 
     index: int  # camera index of the view
     in_ids: np.ndarray  # [m] int64 sorted: Gaussians winning >= 1 mask pixel
@@ -38,16 +41,24 @@ class ViewCandidates:
     mask_bits: np.ndarray  # np.packbits of the [H, W] mask
     shape: tuple[int, int]
     totals: ViewTotals
+    near_ids: np.ndarray | None = None  # [b] int64 sorted: Gaussians winning >= 1 pixel of the band
+    near_count: np.ndarray | None = None  # [b] int64 band pixels each wins
+    against: float = 1.0  # weight of the pixels outside the mask as evidence (lift.negative_weight)
+    camera: Camera | None = None  # the view's camera (the mask-consistency stage projects into it)
+    band: int = 0  # the boundary band the votes were counted with
 
     @classmethod
-    def of_view(cls, v: RenderedView, mask: np.ndarray, totals: ViewTotals | None = None) -> "ViewCandidates":
+    def of_view(cls, v: RenderedView, mask: np.ndarray, totals: ViewTotals | None = None, *,
+                band: int = 0) -> "ViewCandidates":
         if v.max_id.shape != mask.shape:
             raise ValueError(f"mask shape {mask.shape} differs from the max-weight map's {v.max_id.shape}")
         ids, valid, inv = v.pixel_ids()
         inside = np.bincount(inv, weights=mask.ravel()[valid], minlength=len(ids)).astype(np.int64)
         nz = inside > 0
+        near = np.bincount(inv, weights=boundary_band(mask, band).ravel()[valid], minlength=len(ids)).astype(np.int64)
+        nb = near > 0
         return cls(v.index, ids[nz], inside[nz], np.packbits(mask.ravel()), mask.shape,
-                   totals or ViewTotals.of_view(v))
+                   totals or ViewTotals.of_view(v), ids[nb], near[nb], negative_weight(mask, band), v.camera, band)
 
     @property
     def mask(self) -> np.ndarray:
@@ -58,8 +69,19 @@ class ViewCandidates:
     def has_mask(self) -> bool:
         return bool(self.mask_bits.any())
 
+    def view_mask(self) -> ViewMask:
+        """The mask as the consistency stage sees it (qg_dist/query/consistency.py)."""
+        if self.camera is None:
+            raise ValueError(f"view {self.index}: candidates without their camera")
+        return view_mask(self.camera, self.mask, self.band, self.against, self.in_ids, self.totals.ids)
+
     def votes(self) -> Votes:
-        """Pixels each Gaussian the view sees wins inside and outside the mask (lift.view_votes)."""
+        """Pixels each Gaussian the view sees wins inside the mask, and outside it beyond the boundary band
+        (lift.view_votes) weighted by ``against``."""
         inside = np.zeros(len(self.totals.ids), np.int64)
         inside[np.searchsorted(self.totals.ids, self.in_ids)] = self.in_count
-        return Votes(self.totals.ids, inside, self.totals.total - inside)
+        outside = self.totals.total - inside
+        near = self.near_ids if self.near_ids is not None else np.zeros(0, np.int64)
+        if len(near):
+            outside[np.searchsorted(self.totals.ids, near)] -= self.near_count
+        return Votes(self.totals.ids, inside, outside * self.against)

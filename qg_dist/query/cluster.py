@@ -10,11 +10,17 @@ The paper leaves the sub-steps loose; here they are exactly:
   somewhere else in every view, so the structure it hits is lifted by one or two views, however many
   points it brings, while the object is lifted by most views (measured in BENCHMARKS.md against the
   paper's plain "largest").
-- **Phase 2 (SelectTightest).** DBSCAN(eps2 = split_factor * eps1, min_samples) on C1. Sub-clusters holding
-  at least ``min_sub_fraction`` of C1 are candidates; the one with the smallest mean pairwise distance is
-  C2. With fewer than two candidates, C2 = C1 (nothing to split).
+- **Phase 2.** DBSCAN(eps2 = split_factor * eps1, min_samples) on C1 splits it into sub-clusters. With
+  ``phase2 = "supported"`` (the default) and ``view_hits``, the sub-clusters lifted by fewer than
+  ``view_quorum`` times the best-supported one's views are dropped and C2 is the rest of C1 (its noise
+  points included): an object keeps every part the views show, however it is shaped, and what one or two
+  views brought along goes. With ``phase2 = "tightest"`` (the paper's SelectTightest, the ablation): among
+  sub-clusters holding at least ``min_sub_fraction`` of C1, the one with the smallest mean pairwise
+  distance is C2 (C1 with fewer than two). SelectTightest is biased against elongated and thin objects:
+  halving eps breaks a pole into pieces and it keeps one (measured on street lamps in BENCHMARKS.md).
 - **Phase 3.** DBSCAN(eps3 = knn_scale(C2, strict_quantile), strict_min_samples) on C2 — eps adapted to the
-  local density of C2 — and the result is its largest cluster (C2 itself if that leaves nothing).
+  local density of C2 —; "supported": the union of its clusters but the weakly supported ones (as phase 2,
+  noise dropped); "tightest": its largest cluster. C2 itself if that leaves nothing.
 
 All DBSCAN passes use the grid DBSCAN of qg_dist/query/dbscan.py: O(n) memory at 10^6 points.
 ``single_hdbscan`` is the ablation baseline (one HDBSCAN pass, largest cluster).
@@ -47,6 +53,7 @@ class ClusterParams:
     strict_quantile: float
     strict_min_samples: int
     view_quorum: float
+    phase2: str = "supported"
     sample: int = KNN_SAMPLE
     seed: int = SEED
 
@@ -56,7 +63,7 @@ class ClusterParams:
         return cls(knn_k=q.knn_k, eps_quantile=q.eps_quantile, min_samples=q.min_samples,
                    split_factor=q.split_factor, min_sub_fraction=q.min_sub_fraction,
                    strict_quantile=q.strict_quantile, strict_min_samples=q.strict_min_samples,
-                   view_quorum=q.view_quorum)
+                   view_quorum=q.view_quorum, phase2=q.phase2_select)
 
 
 @dataclass
@@ -104,25 +111,67 @@ def _largest(labels: np.ndarray, view_hits: list[np.ndarray] | None = None, quor
     return np.flatnonzero(labels == sizes.argmax())
 
 
-def _tighten(points: np.ndarray, c1: np.ndarray, eps1: float, p: ClusterParams, trace: ClusterTrace) -> np.ndarray:
-    """Phases 2 and 3 on one phase-1 cluster (indices into points)."""
-    sub = dbscan(points[c1], p.split_factor * eps1, p.min_samples)
-    trace.eps.append(p.split_factor * eps1)
+def _views_seen(labels: np.ndarray, view_hits: list[np.ndarray]) -> np.ndarray:
+    """[clusters] how many views lift at least one point of each cluster (labels: -1 noise)."""
+    n = int(labels.max()) + 1 if len(labels) and labels.max() >= 0 else 0
+    seen = np.zeros(n, np.int64)
+    for hit in view_hits:
+        lab = labels[hit]
+        seen[np.unique(lab[lab >= 0])] += 1
+    return seen
+
+
+def _sub_hits(view_hits: list[np.ndarray], members: np.ndarray, n: int) -> list[np.ndarray]:
+    """``view_hits`` (indices into n points) restricted and re-indexed to the subset ``members``."""
+    pos = np.full(n, -1, np.int64)
+    pos[members] = np.arange(len(members))
+    return [q[q >= 0] for q in (pos[h] for h in view_hits)]
+
+
+def _weak(labels: np.ndarray, view_hits: list[np.ndarray], quorum: float) -> np.ndarray:
+    """bool [n]: points of clusters lifted by fewer than ``quorum`` times the best cluster's views."""
+    seen = _views_seen(labels, view_hits)
+    if len(seen) == 0:
+        return np.zeros(len(labels), bool)
+    weak = np.flatnonzero(seen < quorum * seen.max())
+    return np.isin(labels, weak)
+
+
+def _tightest(points: np.ndarray, c1: np.ndarray, sub: np.ndarray, p: ClusterParams) -> np.ndarray:
+    """The paper's SelectTightest: the sub-cluster (>= min_sub_fraction of C1) of smallest mean pairwise
+    distance (C1 itself with fewer than two)."""
     valid = sub[sub >= 0]
     sizes = np.bincount(valid) if len(valid) else np.empty(0, np.int64)
     cands = np.flatnonzero(sizes >= p.min_sub_fraction * len(c1))
-    if len(cands) >= 2:
-        spread = [mean_pairwise_distance(points[c1[sub == c]], seed=p.seed) for c in cands]
-        c2 = c1[sub == cands[int(np.argmin(spread))]]
+    if len(cands) < 2:
+        return c1
+    spread = [mean_pairwise_distance(points[c1[sub == c]], seed=p.seed) for c in cands]
+    return c1[sub == cands[int(np.argmin(spread))]]
+
+
+def _tighten(points: np.ndarray, c1: np.ndarray, eps1: float, p: ClusterParams, trace: ClusterTrace,
+             view_hits: list[np.ndarray] | None = None) -> np.ndarray:
+    """Phases 2 and 3 on one phase-1 cluster (indices into points). With ``view_hits`` and ``p.phase2 ==
+    "supported"`` both phases drop only the parts the views do not support (see ``multi_stage``); else
+    phase 2 keeps the tightest sub-cluster and phase 3 the largest cluster."""
+    sub = dbscan(points[c1], p.split_factor * eps1, p.min_samples)
+    trace.eps.append(p.split_factor * eps1)
+    by_views = view_hits is not None and p.phase2 == "supported"
+    if by_views:
+        c2 = c1[~_weak(sub, _sub_hits(view_hits, c1, len(points)), p.view_quorum)]
     else:
-        c2 = c1
+        c2 = _tightest(points, c1, sub, p)
     trace.sizes.append(len(c2))
     eps3 = knn_scale(points[c2], p.knn_k, p.strict_quantile, sample=p.sample, seed=p.seed)
     trace.eps.append(eps3)
     if eps3 <= 0:
         trace.sizes.append(len(c2))
         return c2
-    c3 = c2[_largest(dbscan(points[c2], eps3, p.strict_min_samples))]
+    strict = dbscan(points[c2], eps3, p.strict_min_samples)
+    if by_views:
+        c3 = c2[(strict >= 0) & ~_weak(strict, _sub_hits(view_hits, c2, len(points)), p.view_quorum)]
+    else:
+        c3 = c2[_largest(strict)]
     if len(c3) == 0:
         c3 = c2
     trace.sizes.append(len(c3))
@@ -147,7 +196,7 @@ def multi_stage(points: np.ndarray, params: ClusterParams | None = None, *,
     trace.sizes.append(len(c1))
     if len(c1) == 0:
         return c1, trace
-    return _tighten(pts, c1, eps1, params, trace), trace
+    return _tighten(pts, c1, eps1, params, trace, view_hits), trace
 
 
 def multi_stage_all(points: np.ndarray, params: ClusterParams | None = None, *, min_size: int = 20,

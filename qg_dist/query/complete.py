@@ -57,6 +57,30 @@ def convex_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, margin: float 
         return hull_members(core_pos, cand_pos, resolution=32, dilate=1)
 
 
+def box_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, margin: float = 0.0) -> np.ndarray:
+    """bool [m]: which of cand_pos fall inside the oriented bounding box of core_pos grown by ``margin`` on
+    every side: the instance's whole extent, hidden sides and undersides included, which a convex hull of
+    the visible part (seen from few views: one side and the top) cuts off. The box is the smaller of the
+    one on core_pos's principal axes and the one on the scene's axes: the principal axes of a shell seen from
+    one side tilt towards that side (its top and one wall correlate), and a tilted box misses the far
+    underside and takes in the ground; an object rotated in the scene is boxed tightest on its own axes."""
+    if len(core_pos) == 0 or len(cand_pos) == 0:
+        return np.zeros(len(cand_pos), bool)
+    centre = core_pos.mean(axis=0)
+    options = [np.eye(3)]
+    if len(core_pos) >= 4:
+        _, vecs = np.linalg.eigh(np.cov((core_pos - centre).T))
+        options.append(vecs.T)  # rows: the principal axes
+    boxes = []
+    for axes in options:
+        a = (core_pos - centre) @ axes.T
+        lo, hi = a.min(axis=0), a.max(axis=0)
+        boxes.append((float(np.prod(hi - lo + 2 * margin)), axes, lo - margin, hi + margin))
+    _, axes, lo, hi = min(boxes, key=lambda b: b[0])
+    b = (cand_pos - centre) @ axes.T
+    return np.all((b >= lo) & (b <= hi), axis=1)
+
+
 def contradicted(ids: np.ndarray, votes: Votes) -> np.ndarray:
     """bool [m]: Gaussians that won more pixels outside the masks than inside."""
     pos = np.searchsorted(votes.ids, ids)
@@ -78,14 +102,17 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
     core_pos = positions.take(core_ids).astype(np.float64)
     lo, hi = core_pos.min(axis=0), core_pos.max(axis=0)
     margin = (dilate + 1) * max(float((hi - lo).max()) / resolution, 1e-6)
-    cand, cand_pos = positions.in_box_positions(lo - margin, hi + margin)
+    reach = margin if hull != "box" else margin + 0.5 * float(np.linalg.norm(hi - lo))  # the oriented box's corners
+    cand, cand_pos = positions.in_box_positions(lo - reach, hi + reach)
     cand_pos = cand_pos.astype(np.float64)
-    if hull == "convex":
+    if hull == "box":
+        inside = box_members(core_pos, cand_pos, margin=margin)
+    elif hull == "convex":
         inside = convex_members(core_pos, cand_pos, margin=margin)
     elif hull == "voxel":
         inside = hull_members(core_pos, cand_pos, resolution=resolution, dilate=dilate)
     else:
-        raise ValueError(f"unknown hull {hull!r} (voxel, convex)")
+        raise ValueError(f"unknown hull {hull!r} (voxel, convex, box)")
     add = cand[inside]
     add = add[~contradicted(add, votes)]
     return np.union1d(core_ids, add)

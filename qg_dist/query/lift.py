@@ -2,8 +2,10 @@
 
 Every mask pixel votes for the Gaussian holding its largest blending weight: P_v = {max_id(p) : M_v(p)}.
 ``view_votes`` also counts, per Gaussian, the pixels it wins outside the mask — the negative evidence the
-recall completion and the vote-purity filter use. Sparse throughout (np.unique on the pixels), so the cost
-is O(pixels log pixels) per view whatever the scene size.
+recall completion and the vote-purity filter use — leaving out a boundary band of ``band`` pixels around
+the mask: a mask's edge is where every segmenter errs (a real one by a cell of its low-resolution logits, an
+eroded one by the erosion), so the pixels just outside it are no evidence against a Gaussian. Sparse
+throughout (np.unique on the pixels), so the cost is O(pixels log pixels) per view whatever the scene size.
 """
 
 from __future__ import annotations
@@ -17,19 +19,72 @@ import numpy as np
 class Votes:
     ids: np.ndarray  # [k] int64 sorted unique Gaussian ids that won any pixel of the view
     inside: np.ndarray  # [k] int64 pixels won inside the mask
-    outside: np.ndarray  # [k] int64 pixels won outside the mask
+    outside: np.ndarray  # [k] pixels won outside the mask and its boundary band (float when weighted)
 
 
-def view_votes(max_id: np.ndarray, mask: np.ndarray) -> Votes:
-    """Pixels each Gaussian wins inside and outside the mask in one view."""
+def boundary_band(mask: np.ndarray, band: int) -> np.ndarray:
+    """[H, W] bool: the pixels outside ``mask`` within ``band`` pixels of it (Chebyshev distance: the mask
+    dilated by a (2 band + 1)^2 square, minus the mask). Cost O(band * pixels)."""
+    m = np.asarray(mask, bool)
+    if band <= 0 or not m.any():
+        return np.zeros_like(m)
+    grown = m.copy()
+    for _ in range(int(band)):  # one pixel per step, rows then columns: a square after band steps
+        g = grown.copy()
+        g[1:] |= grown[:-1]
+        g[:-1] |= grown[1:]
+        h = g.copy()
+        h[:, 1:] |= g[:, :-1]
+        h[:, :-1] |= g[:, 1:]
+        grown = h
+    return grown & ~m
+
+
+def _erode(m: np.ndarray) -> np.ndarray:
+    """One step of erosion by the 3x3 square (False outside the image)."""
+    e = m.copy()
+    e[1:] &= m[:-1]
+    e[:-1] &= m[1:]
+    e[0] = e[-1] = False
+    f = e.copy()
+    f[:, 1:] &= e[:, :-1]
+    f[:, :-1] &= e[:, 1:]
+    f[:, 0] = f[:, -1] = False
+    return f
+
+
+def negative_weight(mask: np.ndarray, band: int) -> float:
+    """How much a view's pixels outside its mask count against Gaussians: 0 for a mask that is all boundary
+    (its inscribed Chebyshev radius r <= band: its shape is uncertain by the band everywhere, so where the
+    object lies beyond it is unknown), rising linearly to 1 at r >= 2 band (a mask thick enough that its
+    outline means something). Positive evidence always counts. Cost O(band * pixels)."""
+    m = np.asarray(mask, bool)
+    if band <= 0:
+        return 1.0
+    r = 0
+    while m.any() and r < 2 * band:
+        m = _erode(m)
+        r += 1 if m.any() else 0
+    return float(np.clip((r - band) / band, 0.0, 1.0))
+
+
+def auto_band(width: int, height: int) -> int:
+    """The boundary band a view of this size gets by default: about 1.5 cells of a SAM-style decoder's
+    256-cell logits along the long side (what a real segmenter's boundary is off by), at least 2 pixels."""
+    return max(2, int(round(max(width, height) / 160)))
+
+
+def view_votes(max_id: np.ndarray, mask: np.ndarray, band: int = 0) -> Votes:
+    """Pixels each Gaussian wins inside the mask, and outside it beyond a ``band``-pixel boundary band."""
     if max_id.shape != mask.shape:
         raise ValueError(f"mask shape {mask.shape} differs from the max-weight map's {max_id.shape}")
     flat, m = max_id.ravel(), mask.ravel()
     valid = flat >= 0
     ids, inv = np.unique(flat[valid], return_inverse=True)
     inside = np.bincount(inv, weights=m[valid], minlength=len(ids)).astype(np.int64)
+    near = np.bincount(inv, weights=boundary_band(mask, band).ravel()[valid], minlength=len(ids)).astype(np.int64)
     total = np.bincount(inv, minlength=len(ids)).astype(np.int64)
-    return Votes(ids.astype(np.int64), inside, total - inside)
+    return Votes(ids.astype(np.int64), inside, total - inside - near)
 
 
 def merge_votes(parts: list[Votes]) -> Votes:
@@ -40,4 +95,4 @@ def merge_votes(parts: list[Votes]) -> Votes:
     uniq, inv = np.unique(ids, return_inverse=True)
     inside = np.bincount(inv, weights=np.concatenate([p.inside for p in parts]), minlength=len(uniq))
     outside = np.bincount(inv, weights=np.concatenate([p.outside for p in parts]), minlength=len(uniq))
-    return Votes(uniq, inside.astype(np.int64), outside.astype(np.int64))
+    return Votes(uniq, inside.astype(np.int64), outside)

@@ -1,4 +1,5 @@
-"""The reducer of one query: per-view candidates -> purity -> temporal fusion -> clustering -> completion.
+"""The reducer of one query: per-view candidates -> purity -> temporal fusion -> clustering -> mask
+consistency -> completion (what completion adds must be mask-consistent too).
 
 Stateless: the scene's positions and the query's candidates in each view (qg_dist/query/candidates.py:
 the Gaussians its masks' pixels vote for, made by the query run, qg_dist/run) go in, instances come out.
@@ -15,6 +16,7 @@ import numpy as np
 from qg_dist.config import QueryConfig
 from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, single_hdbscan
 from qg_dist.query.complete import complete_instance
+from qg_dist.query.consistency import consistent, covering
 from qg_dist.query.candidates import ViewCandidates
 from qg_dist.query.fusion import fuse_views
 from qg_dist.query.lift import Votes, merge_votes
@@ -63,18 +65,37 @@ def _union(sets: list[np.ndarray]) -> np.ndarray:
 
 @dataclass
 class Evidence:
-    """One query's lifted evidence over its views: the votes summed over views with a mask, and per such
-    view the Gaussians it lifts (after the purity filter when on)."""
+    """One query's lifted evidence over its views: the votes summed over views with a mask, per such view
+    the Gaussians it lifts (after the purity filter when on), and the masks for the consistency stage."""
 
     votes: Votes
     lifted: list[np.ndarray]  # per view with a mask: sorted ids [m] int64
     views_used: int
+    masks: list  # per view with a mask: consistency.ViewMask
+
+    def hull_for(self, core: np.ndarray, cfg) -> str:
+        """The completion hull of instance ``core``: cfg.completion_hull, where ``auto`` is the oriented box
+        when at most cfg.completion_few_views views show it (few views see one side of it: the convex hull
+        of what they win is a shell's cap, the box closes the unseen side) and the convex hull otherwise
+        (views all around sample the whole surface; a box would take in what dilated masks leak)."""
+        if cfg.completion_hull != "auto":
+            return cfg.completion_hull
+        return "box" if len(covering(self.masks, core)) <= cfg.completion_few_views else "convex"
+
+    def consistent(self, positions, ids: np.ndarray, core: np.ndarray, threshold: float) -> np.ndarray:
+        """The ``ids`` whose centres project into enough of the masks of the views that show the instance
+        ``core`` (all of them when off)."""
+        if threshold <= 0 or len(ids) == 0:
+            return ids
+        views = covering(self.masks, core)
+        return ids[consistent(ids, positions.take(ids), views, threshold)]
 
 
 def lift(cands: list[ViewCandidates], purity: float, stages: dict) -> Evidence:
     """Algorithm 1 over the views, then the purity filter: drop Gaussians winning less than ``purity`` of
     their pixels inside the masks (``stages``: ids after lifting and after purity)."""
-    with_mask = [c.votes() for c in cands if c.has_mask]
+    views = [c for c in cands if c.has_mask]
+    with_mask = [c.votes() for c in views]
     votes = merge_votes(with_mask)
     lifted = [vv.ids[vv.inside > 0] for vv in with_mask]
     raw = _union(lifted)
@@ -84,7 +105,7 @@ def lift(cands: list[ViewCandidates], purity: float, stages: dict) -> Evidence:
         pure = votes.ids[share >= purity]
         lifted = [p[np.isin(p, pure, assume_unique=True)] for p in lifted]
         stages["purity"] = _union(lifted)
-    return Evidence(votes, lifted, len(with_mask))
+    return Evidence(votes, lifted, len(with_mask), [c.view_mask() for c in views])
 
 
 def fuse(positions, lifted: list[np.ndarray], cfg: QueryConfig) -> np.ndarray:
@@ -115,12 +136,18 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
     return [fused[g] for g in groups if len(g)]
 
 
-def complete(positions, cores: list[np.ndarray], votes: Votes, cfg: QueryConfig) -> list[np.ndarray]:
-    """Recall completion of each core (or the cores as sorted sets when off)."""
+def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig) -> list[np.ndarray]:
+    """Recall completion of each core (or the cores as sorted sets when off): what it adds must also be
+    consistent with the masks."""
     if not cfg.completion:
         return [np.unique(c) for c in cores]
-    return [complete_instance(positions, c, votes, resolution=cfg.completion_resolution,
-                              dilate=cfg.completion_dilate, hull=cfg.completion_hull) for c in cores]
+    out = []
+    for c in cores:
+        full = complete_instance(positions, c, ev.votes, resolution=cfg.completion_resolution,
+                                 dilate=cfg.completion_dilate, hull=ev.hull_for(c, cfg))
+        added = np.setdiff1d(full, c, assume_unique=True)
+        out.append(np.union1d(c, ev.consistent(positions, added, c, cfg.consistency)))
+    return out
 
 
 def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryConfig, *, multi: bool = False,
@@ -140,8 +167,12 @@ def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryCo
         cores = cluster(positions, fused, ev.lifted, cfg, multi)
         if cores:
             stages["cluster"] = _union(cores)
+    with _timed(t, "consistency"):
+        cores = [k for c in cores if len(k := ev.consistent(positions, c, c, cfg.consistency))]
+        if cores:
+            stages["consistency"] = _union(cores)
     with _timed(t, "completion"):
-        finals = complete(positions, cores, ev.votes, cfg)
+        finals = complete(positions, cores, ev, cfg)
         if finals and cfg.completion:
             stages["completion"] = _union(finals)
     scored = sorted(((_score(f, ev.votes), f) for f in finals), key=lambda sf: (-sf[0], -len(sf[1])))

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import os
 from pathlib import Path
 
 import numpy as np
@@ -34,12 +35,17 @@ from qg_dist.sources.identity import digest, file_identity
 from qg_dist.util.atomic import atomic_write_bytes
 from qg_dist.util.images import to_uint8
 
-FORMAT = 1  # bump when the stored layout or the meaning of a key changes
+VIEW_FORMAT = 3  # bump when the stored layout of a view (or the meaning of its key) changes
+FORMAT = 4  # the same for candidates and the other entries
 
 
 def camera_identity(cam: Camera) -> list:
     return [cam.name, cam.width, cam.height, float(cam.fx), float(cam.fy), cam.ppx, cam.ppy,
             np.asarray(cam.R, np.float64).round(12).tolist(), np.asarray(cam.t, np.float64).round(12).tolist()]
+
+
+def _or_empty(a: np.ndarray | None) -> np.ndarray:
+    return np.zeros(0, np.int64) if a is None else a
 
 
 def _npz_bytes(**arrays) -> bytes:
@@ -64,9 +70,10 @@ class RunCache:
         self.scene_id = scene_id
         self.backend = backend
         self.views_loaded = self.views_stored = self.candidates_loaded = self.candidates_stored = 0
+        self.embeddings = BlobStore(self.root / "embeddings")  # per view image, for segmenters that encode it
 
     def view_key(self, cam: Camera) -> str:
-        return digest(FORMAT, "view", self.scene_id, self.backend, camera_identity(cam))
+        return digest(VIEW_FORMAT, "view", self.scene_id, self.backend, camera_identity(cam))
 
     def _view_path(self, cam: Camera) -> Path:
         return self.root / "views" / f"{self.view_key(cam)}.npz"
@@ -112,19 +119,42 @@ class RunCache:
         if z is None:
             return None
         self.candidates_loaded += 1
-        return ViewCandidates(index, z["in_ids"], z["in_count"], z["mask"], tuple(int(s) for s in z["shape"]), totals)
+        return ViewCandidates(index, z["in_ids"], z["in_count"], z["mask"], tuple(int(s) for s in z["shape"]), totals,
+                              z["near_ids"], z["near_count"], float(z["against"]), cam, int(z["band"]))
 
     def has_candidates(self, seg_key: str, text: str, cam: Camera) -> bool:
         return self._cand_path(seg_key, text, cam).is_file()
 
     def put_candidates(self, seg_key: str, text: str, cam: Camera, c: ViewCandidates) -> None:
         atomic_write_bytes(self._cand_path(seg_key, text, cam), _npz_bytes(
-            in_ids=c.in_ids, in_count=c.in_count, mask=c.mask_bits, shape=np.asarray(c.shape, np.int64)))
+            in_ids=c.in_ids, in_count=c.in_count, mask=c.mask_bits, shape=np.asarray(c.shape, np.int64),
+            near_ids=_or_empty(c.near_ids), near_count=_or_empty(c.near_count), against=np.float64(c.against),
+            band=np.int64(c.band)))
         self.candidates_stored += 1
 
     def stats(self) -> dict:
         return {"cache": str(self.root), "views_loaded": self.views_loaded, "views_rendered": self.views_stored,
-                "candidates_loaded": self.candidates_loaded, "candidates_computed": self.candidates_stored}
+                "candidates_loaded": self.candidates_loaded, "candidates_computed": self.candidates_stored,
+                "embeddings_loaded": self.embeddings.loaded, "embeddings_computed": self.embeddings.stored}
+
+
+class BlobStore:
+    """Arrays by key, one npz per key under ``root`` (written atomically): what a segmenter persists per view
+    image, e.g. SAM embeddings (``SamOnnx(store=...)``: 2 MiB per view as float16)."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self.loaded = self.stored = 0
+
+    def get(self, key: str) -> dict | None:
+        z = _load_npz(self.root / f"{digest(FORMAT, 'blob', key)}.npz")
+        if z is not None:
+            self.loaded += 1
+        return z
+
+    def put(self, key: str, arrays: dict) -> None:
+        atomic_write_bytes(self.root / f"{digest(FORMAT, 'blob', key)}.npz", _npz_bytes(**arrays))
+        self.stored += 1
 
 
 def segmenter_identity(seg_cfg, **paths) -> str:

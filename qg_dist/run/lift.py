@@ -11,18 +11,25 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from qg_dist.cameras.model import Camera
 from qg_dist.query.candidates import ViewCandidates, ViewTotals
+from qg_dist.query.lift import auto_band
 from qg_dist.query.views import RenderedView
 from qg_dist.run.cache import RunCache
 from qg_dist.segment.base import SegView
+from qg_dist.util.images import to_uint8
 
 
 class Lifter:
-    def __init__(self, segmenter, run_cache: RunCache | None, seg_key: str):
+    """``band``: the masks' boundary band in pixels (-1: ``auto_band`` of each view's size)."""
+
+    def __init__(self, segmenter, run_cache: RunCache | None, seg_key: str, *, band: int = -1):
         self.segmenter = segmenter
         self.run_cache = run_cache
-        self.seg_key = seg_key
+        self.band = int(band)
+        self.seg_key = f"{seg_key}:band{self.band}"  # the band is part of what a candidate holds
         self.totals: dict[int, ViewTotals] = {}  # camera index -> ViewTotals
 
     def load(self, texts: list[str], cams: list[Camera], indices: list[int], cands: dict) -> list[int]:
@@ -50,9 +57,24 @@ class Lifter:
                 self.run_cache.put_totals(v.camera, self.totals[v.index])
         return self.totals[v.index]
 
+    def segviews(self, views: list[RenderedView]) -> list[SegView]:
+        """What the segmenter sees of ``views``: the image as the run cache keeps it (8-bit), so a fresh
+        render and a cached one segment alike."""
+        return [SegView(v.name, to_uint8(v.rgb).astype(np.float32) / np.float32(255.0), v.camera, v.index)
+                for v in views]
+
+    def candidates_of(self, v: RenderedView, mask: np.ndarray, band: int) -> ViewCandidates:
+        """One (query, view) pair's candidates."""
+        return ViewCandidates.of_view(v, mask, self.totals[v.index], band=band)
+
+    def keep(self, text: str, v: RenderedView, c: ViewCandidates) -> None:
+        """Keep a pair's candidates for later runs (here: the run cache)."""
+        if self.run_cache is not None:
+            self.run_cache.put_candidates(self.seg_key, text, v.camera, c)
+
     def lift(self, texts: list[str], views: list[RenderedView], cands: dict, secs: dict) -> None:
         """Segment ``views`` for every query and lift each mask to its (query, view) candidates."""
-        sv = [SegView(v.name, v.rgb, v.camera, v.index) for v in views]
+        sv = self.segviews(views)
         for v in views:
             self._totals(v)
         for q in texts:
@@ -60,9 +82,9 @@ class Lifter:
             masks = [r.mask for r in self.segmenter.segment(sv, q)]
             t1 = time.perf_counter()
             for v, m in zip(views, masks):
-                c = ViewCandidates.of_view(v, m, self.totals[v.index])
+                band = auto_band(v.camera.width, v.camera.height) if self.band < 0 else self.band
+                c = self.candidates_of(v, m, band)
                 cands[(q, v.index)] = c
-                if self.run_cache is not None:
-                    self.run_cache.put_candidates(self.seg_key, q, v.camera, c)
+                self.keep(q, v, c)
             secs["segment"] += t1 - t0
             secs["lift"] += time.perf_counter() - t1

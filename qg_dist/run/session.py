@@ -16,6 +16,11 @@ The session composes four parts that each do one job:
 A job killed half-way resumes from what the run cache holds; a later job on the same scene and cameras
 starts warm. The executor lives as long as the session (Ray actors start on the first render): use the
 session as a context manager, or call ``close``.
+
+A resident session (``resident=True``, what qg serve holds; qg_dist/run/resident.py) keeps every view in
+memory and its candidates too; ``warm`` renders every query view up front, with the label channels of a
+segmenter's whole vocabulary. ``masks_query`` reduces masks made elsewhere (qg select: SAM prompted view
+by view) exactly as a text query's, and ``write_results`` writes any results as run_batch does.
 """
 
 from __future__ import annotations
@@ -24,32 +29,46 @@ import dataclasses
 import time
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from qg_dist.cameras.model import Camera
 from qg_dist.config import Config
 from qg_dist.errors import QGInputError
 from qg_dist.executors import executor_class
+from qg_dist.query.candidates import ViewTotals
+from qg_dist.query.lift import auto_band
 from qg_dist.query.pipeline import QueryResult
 from qg_dist.query.views import RenderedView, query_view_indices
+from qg_dist.render.channels import CHANNELS_PER_PASS
 from qg_dist.run.cache import RunCache
+from qg_dist.run.fastlift import candidates_of_mask
 from qg_dist.run.lift import Lifter
 from qg_dist.run.outputs import result_rows, write_query_outputs, write_run_json, write_table
+from qg_dist.run.resident import ResidentLifter
 from qg_dist.run.views import ViewStore
-from qg_dist.segment.base import channels_of
+from qg_dist.segment.base import channels_of, vocabulary_of
+
+NO_SEGMENTER = ("no text segmenter (--segmenter none): this session answers clicks only (qg select, "
+                "POST /api/select)")
 
 
 class QuerySession:
     def __init__(self, source, cams: list[Camera], cfg: Config, segmenter, *, run_cache: RunCache | None = None,
-                 seg_key: str = "", address: str | None = None, executor=None):
+                 seg_key: str = "", address: str | None = None, executor=None, resident: bool = False):
         self.source = source
         self.cams = cams
         self.cfg = cfg
         self.segmenter = segmenter
         self.run_cache = run_cache
         self.address = address
-        self.views = ViewStore(cams, run_cache)
-        self.lifter = Lifter(segmenter, run_cache, seg_key)
+        self.resident = resident
+        if resident:  # every view stays; candidates in memory, made in O(mask)
+            self.views = ViewStore(cams, run_cache, keep_bytes=1 << 62)
+            self.lifter = ResidentLifter(segmenter, run_cache, seg_key, band=cfg.query.boundary_band)
+        else:
+            self.views = ViewStore(cams, run_cache)
+            self.lifter = Lifter(segmenter, run_cache, seg_key, band=cfg.query.boundary_band)
         self.render_seconds = 0.0
         self._executor = executor
 
@@ -112,10 +131,36 @@ class QuerySession:
             for v, masks in zip(vs, self.executor.render_masks(self.cams, [v.index for v in vs], miss)):
                 self.segmenter.accept(v.name, miss, masks)
 
+    def warm(self, texts: list[str] | None = None, *, progress: bool = True, on_view=None) -> None:
+        """Render (or load) every query view now, carrying the channels ``texts`` need (default: every text
+        the segmenter's ``vocabulary`` names, when it has one), so that later queries render nothing (a
+        resident session keeps them all). ``on_view(done, total)`` is called after each view batch."""
+        if texts is None:
+            texts = vocabulary_of(self.segmenter) if self.segmenter is not None else []
+        spec = channels_of(self.segmenter, texts) if texts and self.segmenter is not None else None
+        # one pass's worth of channels at a time over every view: a source that builds the channels' rows
+        # per spec (MemorySource: [N, S] for the whole scene) builds each chunk's once, not once per view
+        chunks = [None] if spec is None else spec.chunks(CHANNELS_PER_PASS)
+        idx = self.view_indices()
+        step = self.cfg.run.view_batch
+        total = len(idx) * len(chunks)
+        with tqdm(total=total, desc="views", unit="view", disable=not progress) as bar:
+            for k, chunk in enumerate(chunks):
+                for s in range(0, len(idx), step):
+                    batch = idx[s:s + step]
+                    views = self._batch_views(batch, chunk if k == 0 else None)
+                    if chunk is not None:
+                        self._fill_channels([views[i] for i in batch], chunk)
+                    bar.update(len(batch))
+                    if on_view is not None:
+                        on_view(k * len(idx) + min(s + step, len(idx)), total)
+
     def candidates(self, texts: list[str], progress: bool = True) -> tuple[dict, dict]:
         """(ViewCandidates per (query, view index), seconds per stage) for every query view: loaded from
         the run cache where a previous run made them, else rendered, segmented, lifted and persisted view
         batch by view batch."""
+        if self.segmenter is None:
+            raise QGInputError(None, NO_SEGMENTER)
         idx = self.view_indices()
         cands: dict = {}
         secs = {"segment": 0.0, "lift": 0.0}
@@ -144,6 +189,48 @@ class QuerySession:
 
     def _totals(self) -> dict:
         return {i: self.lifter.totals[i] for i in self.view_indices()}
+
+    def view_totals(self, v: RenderedView) -> ViewTotals:
+        """What view ``v`` shows whatever the query (made once per view, kept)."""
+        if v.index not in self.lifter.totals:
+            self.lifter.totals[v.index] = ViewTotals.of_view(v)
+        return self.lifter.totals[v.index]
+
+    def masks_query(self, label: str, masks: dict, *, multi: bool = False,
+                    timings: dict | None = None) -> QueryResult:
+        """A query whose masks were made elsewhere (qg select): ``masks`` {camera index: [H, W] bool}; every
+        query view without one counts as a view with an empty mask, and a view outside the query views
+        (a held-out camera that was clicked) joins them. Lifted and reduced as a text query, through the
+        executor's reducer."""
+        idx = sorted(set(self.view_indices()) | set(masks))
+        band = self.cfg.query.boundary_band
+        cands, totals = {}, {}
+        t0 = time.perf_counter()
+        for i in idx:
+            v = self.view(i)
+            totals[i] = self.view_totals(v)
+            m = masks.get(i)
+            if m is None:
+                m = np.zeros(v.max_id.shape, bool)
+            b = auto_band(v.camera.width, v.camera.height) if band < 0 else band
+            cands[(label, i)] = candidates_of_mask(v, m, totals[i], band=b)
+        t = dict(timings or {})
+        t["lift"] = t.get("lift", 0.0) + time.perf_counter() - t0
+        return next(self.executor.reduce([label], cands, totals, self.cfg.query, multi=multi, timings=t))[1]
+
+    def write_results(self, out_dir: str | Path, results: list[QueryResult], *, multi: bool = False,
+                      extra: dict | None = None) -> list[dict]:
+        """What run_batch writes, for results made otherwise (masks_query, a service's queries): per query its
+        PLYs and preview, the table of all of them, run.json (with ``extra`` merged in). Returns the rows."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        rows = []
+        for res in results:
+            write_query_outputs(out, self.source, self.view, res)
+            rows += result_rows(res, self.source.positions)
+        write_table(out / "instances.parquet", rows)
+        write_run_json(out / "run.json", {**self.info([r.query for r in results], multi), **(extra or {})})
+        return rows
 
     def run_batch(self, queries: list[str], out_dir: str | Path, *, multi: bool = False,
                   progress: bool = True) -> tuple[list[QueryResult], list[dict]]:

@@ -59,6 +59,11 @@ class AnnotationSegmenter:
     def _set_of(self, text: str) -> tuple[int, ...]:
         return tuple(sorted(match_instances(self.instances, text)))
 
+    def vocabulary(self) -> list[str]:
+        """Every text that matches something: each instance's text and each category (a resident session
+        renders the channels of all of them ahead, ``QuerySession.warm``)."""
+        return list(dict.fromkeys([i.text for i in self.instances] + [i.category for i in self.instances]))
+
     # -- ChannelSegmenter ----------------------------------------------------------------------------------
 
     def channels(self, texts: Sequence[str]) -> LabelSets | None:

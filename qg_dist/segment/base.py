@@ -61,6 +61,20 @@ class ChannelSegmenter(Protocol):
         """The part of ``spec`` not accepted yet for ``view_name`` (None: nothing to render)."""
 
 
+@runtime_checkable
+class Vocabulary(Protocol):
+    """A segmenter that can list every text it matches (the annotations segmenter: each instance's text and
+    each category), so a resident session renders the channels of all of them ahead."""
+
+    def vocabulary(self) -> list[str]:
+        """Every text a query may name."""
+
+
+def vocabulary_of(segmenter) -> list[str]:
+    """The texts ``segmenter`` can match; [] for one without a fixed vocabulary (an open-vocabulary model)."""
+    return list(segmenter.vocabulary()) if isinstance(segmenter, Vocabulary) else []
+
+
 def channels_of(segmenter, texts: Sequence[str]) -> ChannelSpec | None:
     """The channels ``segmenter`` wants carried by the render for ``texts``; None for a plain segmenter."""
     return segmenter.channels(texts) if isinstance(segmenter, ChannelSegmenter) else None

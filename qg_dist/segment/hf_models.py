@@ -114,8 +114,8 @@ def _model_type(folder: Path) -> str | None:
         return None
 
 
-def check_model_folders(root: Path) -> ModelFolders:
-    """Check the layout without loading anything; QGInputError naming the folder and what it lacks."""
+def check_grounding_dino(root: Path) -> Path:
+    """``root/grounding-dino``, checked without loading anything (QGInputError naming what it lacks)."""
     gd = root / GROUNDING_DINO_DIR
     if not gd.is_dir():
         raise QGInputError(gd, f"missing; {layout_help(root)}")
@@ -123,6 +123,12 @@ def check_model_folders(root: Path) -> ModelFolders:
         raise QGInputError(gd, f"incomplete, lacks {', '.join(need)}; {layout_help(root)}")
     if (mt := _model_type(gd)) != "grounding-dino":
         raise QGInputError(gd / "config.json", f"model_type is {mt!r}, expected 'grounding-dino'; {layout_help(root)}")
+    return gd
+
+
+def check_model_folders(root: Path) -> ModelFolders:
+    """Check the layout without loading anything; QGInputError naming the folder and what it lacks."""
+    gd = check_grounding_dino(root)
     if (root / SAM2_DIR).is_dir():
         sam, kind, expect, processor = root / SAM2_DIR, "sam2", "sam2", False
     elif (root / SAM_DIR).is_dir():

@@ -1,8 +1,9 @@
 """``masks``: masks made elsewhere, one PNG per view (any non-zero pixel is in the mask).
 
 Layout: ``DIR/<img_name>.png``, or per query ``DIR/<query-slug>/<img_name>.png`` (for ``qg batch``; the
-per-query folder wins when it exists). A view without a mask file contributes no mask (not an error);
-a folder with no mask for any view is an error, and so is a mask whose size differs from its view.
+per-query folder wins when it exists). A view without a mask file contributes no mask (not an error:
+masks made for some views only, e.g. where an object shows, are fine whichever views a batch holds); a
+folder with no mask PNG at all is an error, and so is a mask whose size differs from its view.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ class MaskFolderSegmenter:
                 out.append(SegResult(m, 1.0 if m.any() else 0.0))
             else:
                 out.append(SegResult(np.zeros(shape, bool), None))
-        if views and not found:
+        if views and not found and not any(p.suffix.lower() == ".png" for p in d.iterdir()):
             raise QGInputError(d, f"no mask PNG for any of the {len(views)} query views "
                                   f"(expected e.g. {views[0].name}.png)")
         return out

@@ -1,0 +1,89 @@
+"""Multi-view mask consistency: does a Gaussian's centre project into the query's masks in the views that see it?
+
+For one query and one instance, the views that vote are the views whose mask covers the instance (its core
+wins pixels inside the mask there: a view whose mask is elsewhere, a blob, another object, says nothing
+about this instance). Each such view votes on a candidate centre x when x is visible in it (its Gaussian
+wins a pixel of the view) or, for a Gaussian no voting view shows (interiors, hidden sides: what completion
+adds), when x projects into the frame at all: project x (pinhole, OpenCV axes, pixel i covers [i, i + 1));
+a centre in front of the camera (z > 0.2) inside the frame is *in* when it lands in the mask grown by the
+view's boundary band (qg_dist/query/lift.py: the band is where segmenters err), else *out*. Out votes carry
+the view's negative weight (``negative_weight``: a mask that is all boundary says nothing about what lies
+beyond it). The score is
+
+    s(x) = in(x) / (in(x) + sum of out weights(x))        (NaN where no view votes)
+
+the visual-hull membership of space carving made soft and occlusion-aware: an object's Gaussians project
+into its masks in the views that show them, a piece of another structure that a spurious blob or a wrong
+cluster brought along projects outside them, and so does the ground or wall completion's hull would sweep
+in between. ``consistent(x) = s(x) >= threshold`` (NaN passes: no evidence).
+
+Cost: O(points x views) projections, vectorised per view; memory O(points + one mask).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from qg_dist.cameras.model import Camera
+from qg_dist.query.lift import boundary_band
+from qg_dist.render.project import Z_NEAR
+
+
+@dataclass
+class ViewMask:
+    camera: Camera
+    grown: np.ndarray  # [H, W] bool: the mask with its boundary band
+    against: float  # weight of an out vote (lift.negative_weight)
+    inside: np.ndarray  # [m] int64 sorted: the Gaussians winning pixels inside the mask
+    visible: np.ndarray  # [k] int64 sorted: the Gaussians winning any pixel of the view
+
+
+def view_mask(camera: Camera, mask: np.ndarray, band: int, against: float, inside: np.ndarray,
+              visible: np.ndarray) -> ViewMask:
+    m = np.asarray(mask, bool)
+    return ViewMask(camera, m | boundary_band(m, band), float(against), inside, visible)
+
+
+def covering(views: list[ViewMask], core: np.ndarray, *, min_share: float = 0.02, min_count: int = 3) -> list[ViewMask]:
+    """The views whose mask covers the instance ``core`` (sorted ids): its Gaussians win pixels inside the
+    mask, at least ``min_count`` of them or ``min_share`` of the core, whichever is fewer."""
+    need = max(1, min(min_count, int(np.ceil(min_share * len(core)))))
+    return [vm for vm in views if np.isin(vm.inside, core, assume_unique=True).sum() >= need]
+
+
+def project_pixels(points: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(column [n] int64, row [n] int64, in_frame [n] bool) of world points [n, 3] in ``cam``."""
+    p = np.asarray(points, np.float64) @ np.asarray(cam.R, np.float64).T + np.asarray(cam.t, np.float64)
+    z = p[:, 2]
+    front = z > Z_NEAR
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.floor(cam.fx * p[:, 0] / z + cam.ppx)
+        v = np.floor(cam.fy * p[:, 1] / z + cam.ppy)
+    ok = front & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+    return np.where(ok, u, 0).astype(np.int64), np.where(ok, v, 0).astype(np.int64), ok
+
+
+def consistency(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> np.ndarray:
+    """[n] float64 score s(x) of the Gaussians ``ids`` at centres ``points`` [n, 3] over the voting ``views``
+    (module docstring); NaN where no view votes."""
+    n = len(ids)
+    seen = [np.isin(ids, vm.visible) for vm in views]  # occlusion: who each view shows
+    shown = np.any(seen, axis=0) if seen else np.zeros(n, bool)
+    vin = np.zeros(n)
+    vout = np.zeros(n)
+    for vm, vis in zip(views, seen):
+        i, j, ok = project_pixels(points, vm.camera)
+        ok &= vis | ~shown  # a Gaussian some view shows votes only where it is shown
+        hit = ok & vm.grown[j, i]
+        vin += hit
+        vout += (ok & ~hit) * vm.against
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return vin / (vin + vout)
+
+
+def consistent(ids: np.ndarray, points: np.ndarray, views: list[ViewMask], threshold: float) -> np.ndarray:
+    """bool [n]: Gaussians whose score reaches ``threshold`` (one no view votes on passes: no evidence)."""
+    s = consistency(ids, points, views)
+    return np.isnan(s) | (s >= threshold)

@@ -1,0 +1,75 @@
+"""Multi-view mask consistency (qg_dist/query/consistency.py): projection, the views that vote, occlusion."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qg_dist.cameras.model import Camera
+from qg_dist.query.consistency import consistency, covering, project_pixels, view_mask
+
+
+def _cam(name, eye):
+    return Camera.look_at(name, eye, (0, 0, 0), width=64, height=48, fov_x_deg=60)
+
+
+def test_projection_matches_the_camera_model_and_flags_what_is_out_of_frame():
+    cam = _cam("a", (0, -6, 0))
+    pts = np.array([[0.0, 0, 0], [0, 0, 100], [0, -7, 0]])  # centre, far above (out of frame), behind
+    i, j, ok = project_pixels(pts, cam)
+    assert ok.tolist() == [True, False, False]
+    assert (i[0], j[0]) == (int(np.floor(cam.ppx)), int(np.floor(cam.ppy)))  # the look-at point: the centre
+    off = np.array([[1.0, 0, 0]])  # 1 unit right of it at depth 6: fx / 6 pixels right of the centre
+    i2, j2, _ = project_pixels(off, cam)
+    assert i2[0] == int(np.floor(cam.ppx + cam.fx / 6)) and j2[0] == j[0]
+
+
+def test_an_object_in_its_masks_passes_a_blob_piece_does_not_and_hidden_views_abstain():
+    rng = np.random.default_rng(0)
+    obj = rng.normal(0, 0.15, (40, 3))
+    other = rng.normal((0, 0, 1.2), 0.1, (10, 3))  # a piece of something else on top of it
+    ids = np.arange(50)
+    pts = np.concatenate([obj, other])
+    views = []
+    for k, eye in enumerate([(0, -6, 0.5), (6, 0, 0.5), (-6, 0, 0.5), (0, 6, 0.5), (4, -4, 2)]):
+        cam = _cam(f"v{k}", eye)
+        i, j, ok = project_pixels(obj, cam)
+        mask = np.zeros((48, 64), bool)
+        mask[j[ok], i[ok]] = True  # the object's mask: where its centres land
+        visible = ids if k != 4 else ids[:20]  # view 4 shows only half the object (the rest is hidden)
+        views.append(view_mask(cam, mask, 1, 1.0, ids[:40], visible))
+    blob = np.zeros((48, 64), bool)
+    blob[:5, :5] = True  # a view whose mask is a blob elsewhere: it does not show the object
+    views.append(view_mask(_cam("b", (0, -6, 3)), blob, 1, 1.0, np.zeros(0, np.int64), ids))
+    voting = covering(views, ids[:40])
+    assert len(voting) == 5  # the blob view does not vote on this instance
+    s = consistency(ids, pts, voting)
+    assert (s[:40] >= 0.99).all() and (s[40:] <= 0.2).all()
+    hidden = np.array([100])  # a Gaussian no voting view shows: votes wherever it lands in frame
+    assert consistency(hidden, np.zeros((1, 3)), voting)[0] == 1.0
+    assert np.isnan(consistency(hidden, np.array([[50.0, 50, 50]]), voting)[0])  # seen by none: no evidence
+
+
+def test_auto_completion_hull_is_the_box_only_for_an_instance_few_views_show():
+    from qg_dist.config import QueryConfig
+    from qg_dist.query.consistency import ViewMask
+    from qg_dist.query.lift import Votes
+    from qg_dist.query.pipeline import Evidence
+
+    core = np.arange(100, 140, dtype=np.int64)
+    cam = None  # hull_for only counts the views whose mask the core wins pixels in
+
+    def views(n_showing: int, n_other: int) -> list:
+        shows = [ViewMask(cam, np.zeros((2, 2), bool), 1.0, core[::2], core) for _ in range(n_showing)]
+        other = [ViewMask(cam, np.zeros((2, 2), bool), 1.0, np.arange(5, dtype=np.int64), core)
+                 for _ in range(n_other)]
+        return shows + other
+
+    empty = Votes(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    cfg = QueryConfig()
+    assert cfg.completion_hull == "auto" and cfg.completion_few_views == 4
+    few = Evidence(empty, [], 4, views(4, 10))  # 10 more views with masks elsewhere do not count
+    many = Evidence(empty, [], 5, views(5, 0))
+    assert few.hull_for(core, cfg) == "box"
+    assert many.hull_for(core, cfg) == "convex"
+    fixed = QueryConfig(completion_hull="voxel")
+    assert few.hull_for(core, fixed) == "voxel" and many.hull_for(core, fixed) == "voxel"
