@@ -172,3 +172,17 @@ def test_box_completion_takes_the_oriented_box_of_a_rotated_shell():
     probe = np.array([[4.3, 1.0, 0.5], [3.9, 1.0, 0.5], [2.0, 2.4, 0.5]])  # past the end, inside, past a side
     inside = box_members(faces @ rot.T, probe @ rot.T, margin=0.05)
     assert inside.tolist() == [False, True, False]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_convex_members_by_facet_planes_equals_the_delaunay_reference(seed):
+    from qg_dist.query.complete import convex_members, convex_members_delaunay
+
+    rng = np.random.default_rng(seed)
+    core = rng.normal(size=(rng.integers(5, 3000), 3)) * [3.0, 1.0, 0.5] + rng.normal(size=3) * 10
+    cand = rng.uniform(core.min(0) - 1, core.max(0) + 1, (20_000, 3))
+    for margin in (0.0, 0.2):
+        fast = convex_members(core, cand, margin=margin)
+        ref = convex_members_delaunay(core, cand, margin=margin)
+        assert fast.any() and not fast.all()
+        assert np.array_equal(fast, ref)

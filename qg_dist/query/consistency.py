@@ -29,6 +29,7 @@ import numpy as np
 from qg_dist.cameras.model import Camera
 from qg_dist.query.lift import boundary_band
 from qg_dist.render.project import Z_NEAR
+from qg_dist.util.sorted_sets import in_sorted
 
 
 @dataclass
@@ -47,10 +48,11 @@ def view_mask(camera: Camera, mask: np.ndarray, band: int, against: float, insid
 
 
 def covering(views: list[ViewMask], core: np.ndarray, *, min_share: float = 0.02, min_count: int = 3) -> list[ViewMask]:
-    """The views whose mask covers the instance ``core`` (sorted ids): its Gaussians win pixels inside the
-    mask, at least ``min_count`` of them or ``min_share`` of the core, whichever is fewer."""
+    """The views whose mask covers the instance ``core`` (ids): its Gaussians win pixels inside the mask, at
+    least ``min_count`` of them or ``min_share`` of the core, whichever is fewer."""
+    core = np.unique(core)
     need = max(1, min(min_count, int(np.ceil(min_share * len(core)))))
-    return [vm for vm in views if np.isin(vm.inside, core, assume_unique=True).sum() >= need]
+    return [vm for vm in views if in_sorted(vm.inside, core).sum() >= need]
 
 
 def project_pixels(points: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -69,7 +71,7 @@ def consistency(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> n
     """[n] float64 score s(x) of the Gaussians ``ids`` at centres ``points`` [n, 3] over the voting ``views``
     (module docstring); NaN where no view votes."""
     n = len(ids)
-    seen = [np.isin(ids, vm.visible) for vm in views]  # occlusion: who each view shows
+    seen = [in_sorted(ids, vm.visible) for vm in views]  # occlusion: who each view shows
     shown = np.any(seen, axis=0) if seen else np.zeros(n, bool)
     vin = np.zeros(n)
     vout = np.zeros(n)

@@ -37,7 +37,7 @@ import numpy as np
 from qg_dist.errors import QGInputError
 from qg_dist.store.kdtree import KdTree, build_kdtree, graft
 from qg_dist.store.spill import KEY_DTYPE, Rows, RunWriter, SpillStore, iter_runs, part_dir, rows_of_block
-from qg_dist.store.source import LabelSource, SceneSource
+from qg_dist.store.blocks import LabelSource, SceneBlocks
 from qg_dist.store.tile import ghost_pairs
 
 DEFAULT_PART_ROWS = 1 << 21  # target rows of a part; a part never holds more than twice this many
@@ -97,7 +97,7 @@ class Survey:
     complete: bool  # the sample holds every row
 
 
-def survey(src: SceneSource, *, sample_rows: int = DEFAULT_SAMPLE_ROWS, progress: ProgressFn | None = None) -> Survey:
+def survey(src: SceneBlocks, *, sample_rows: int = DEFAULT_SAMPLE_ROWS, progress: ProgressFn | None = None) -> Survey:
     """One validated pass over the scene (see the module docstring)."""
     from qg_dist.store.extents import half_extents
 
@@ -163,7 +163,7 @@ class PartRows(Protocol):
 class SceneRows:
     """Every row of the scene as the rows of one part (all owned, nothing shared out)."""
 
-    def __init__(self, src: SceneSource, labels: LabelSource | None, body: np.dtype):
+    def __init__(self, src: SceneBlocks, labels: LabelSource | None, body: np.dtype):
         self.src, self.labels, self.body = src, labels, body
 
     def blocks(self, *, keys_only: bool = False, extent: bool = True) -> Iterator[Rows]:

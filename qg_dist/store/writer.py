@@ -48,7 +48,7 @@ from qg_dist.store.location import Location, parse_location
 from qg_dist.store.part_tiles import BuildJob, IndexJob, WriteJob, build_part, write_index, write_part
 from qg_dist.store.partition import (DEFAULT_PART_ROWS, DEFAULT_SAMPLE_ROWS, PartPlan, PartRows, SceneRows,
                                      SpillRows, Survey, sample_part, survey)
-from qg_dist.store.source import LabelSource, SceneSource
+from qg_dist.store.blocks import LabelSource, SceneBlocks
 from qg_dist.store.spill import SpillStore, body_dtype
 from qg_dist.store.tile import GHOST_SIGMAS, TileIndex
 from qg_dist.store.tile_writer import chunk_rows
@@ -78,7 +78,7 @@ class ImportResult:
 class _Import:
     """Everything the stages of one import share."""
 
-    src: SceneSource
+    src: SceneBlocks
     labels: LabelSource | None
     want: dict
     k: int
@@ -149,7 +149,7 @@ def _set_stage(root, attrs: dict, **changes) -> dict:
 # ---------------------------------------------------------------------------------------------------------
 
 
-def _wanted(src: SceneSource, labels: LabelSource | None, k: int) -> dict:
+def _wanted(src: SceneBlocks, labels: LabelSource | None, k: int) -> dict:
     return {"source": src.fingerprint, "labels_source": None if labels is None else labels.fingerprint,
             "max_per_tile": int(k)}
 
@@ -423,7 +423,7 @@ def import_scene(
         raise QGInputError(None, f"part_rows must be >= 1 and sample_rows >= 2, got {part_rows}, {sample_rows}")
     k = int(max_per_tile)
     final = parse_location(out, storage_options)
-    src = SceneSource(source, block_size)
+    src = SceneBlocks(source, block_size)
     lab = None if labels is None else LabelSource(labels)
     want = _wanted(src, lab, k)
     done = _up_to_date(final, want, overwrite)

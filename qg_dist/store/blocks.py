@@ -29,7 +29,7 @@ def _crc(arrays) -> int:
     return c
 
 
-class SceneSource:
+class SceneBlocks:
     """The scene, as blocks in file order. ``n`` is known up front for PLY (header) and in-memory scenes,
     else None until a pass has counted it."""
 
