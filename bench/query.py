@@ -30,6 +30,7 @@ from qg_dist.evaluate.metrics import iou_2d  # noqa: E402
 from qg_dist.config import Config  # noqa: E402
 from qg_dist.executors.local import LocalExecutor  # noqa: E402
 from qg_dist.query.candidates import ViewCandidates  # noqa: E402
+from qg_dist.query.lift import auto_band  # noqa: E402
 from qg_dist.query.pipeline import reduce_query  # noqa: E402
 from qg_dist.query.views import is_held_out, query_view_indices  # noqa: E402
 from qg_dist.scene.io import load_scene  # noqa: E402
@@ -76,13 +77,16 @@ def quality(args) -> None:
           f"--queries {args.queries}`. Render of the query views (label channels in the same pass) {t_render:.1f} s.\n")
     print("Queries: " + ", ".join(f'"{q}"' for q in queries) + "\n")
 
+    def band_of(cfg, v):  # the boundary band the query run gives this view (query.boundary_band, -1: auto)
+        return auto_band(v.camera.width, v.camera.height) if cfg.boundary_band < 0 else cfg.boundary_band
+
     def run(deg: Degradation, **over):
         seg.degradation = deg
         cfg = dataclasses.replace(QueryConfig(), **over)
         out = {}
         t = time.perf_counter()
         for q in queries:
-            cands = [ViewCandidates.of_view(v, r.mask) for v, r in zip(views, seg.segment(sviews, q))]
+            cands = [ViewCandidates.of_view(v, r.mask, band=band_of(cfg, v)) for v, r in zip(views, seg.segment(sviews, q))]
             out[q] = reduce_query(source.positions, q, cands, cfg)
         return out, (time.perf_counter() - t) / len(queries)
 
@@ -97,14 +101,14 @@ def quality(args) -> None:
 
     # per-stage table, clean and degraded
     print("### Gain of each stage (mean 2D IoU over the queries with a held-out view)\n")
-    print("| masks | raw lifting | + purity | + fusion | + clustering | + completion (final) | s/query |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print("| masks | raw lifting | + purity | + fusion | + clustering | + consistency | + completion (final) | s/query |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
     per_query = {}
     finals = {}
     for name, deg in (("clean", Degradation()), ("dilate 4, drop 0.2, blobs 2", DEGRADED)):
         res, spq = run(deg)
         cells = []
-        for st in ("lift", "purity", "fusion", "cluster", "completion"):
+        for st in ("lift", "purity", "fusion", "cluster", "consistency", "completion"):
             m = ious({q: res[q].stage_ids.get(st, np.empty(0, np.int64)) for q in queries})
             cells.append(mean(m))
             if st == "completion":
@@ -118,6 +122,8 @@ def quality(args) -> None:
         a, b = per_query["clean"][q], per_query["dilate 4, drop 0.2, blobs 2"][q]
         print(f"| {q} | {seen[q]} | {len(gts[q]):,} | {a:.3f} | {b:.3f} |")
 
+    if args.stages_only:
+        return
     print("\n### Clustering ablation (degraded masks: dilate 4, drop 0.2, blobs 2; completion on)\n")
     print("| clustering | mean 2D IoU | mean 3D IoU | mean retrieved Gaussians |")
     print("|---|---:|---:|---:|")
@@ -202,6 +208,8 @@ def main() -> None:
     a.add_argument("--gaussians", type=float, default=1e6)
     a.add_argument("--queries", type=int, default=16)
     a.add_argument("--data", default=str(ROOT / "bench" / "out" / "city6"))
+    a.add_argument("--stages-only", action="store_true",
+                   help="only the per-stage and per-query tables (no clustering ablation, no robustness study)")
     a.set_defaults(fn=quality)
     b = sub.add_parser("speed")
     b.add_argument("--kind", choices=["indoor", "city", "street"], default="indoor")

@@ -315,3 +315,22 @@ def test_masks_brought_back_write_a_preview_like_any_segmenter(indoor_small, tmp
     with Image.open(preview) as im:
         assert im.size == (2 * cams[0].width + 6, cams[0].height)
     assert (out / "navy-vase" / "instance_0.ply").stat().st_size > 1000
+
+
+def test_id_labels_table_and_isin_paths_agree(monkeypatch):
+    import qg_dist.select.seed as seed_mod
+
+    rng = np.random.default_rng(4)
+    n = 5_000
+    seed, neg = np.arange(100, 300), np.arange(300, 350)
+    max_id = rng.integers(-1, n, (40, 60)).astype(np.int32)
+    max_id[::7, ::5] = -1  # empty pixels
+    fast = seed_mod.IdLabels(n, seed, neg)
+    assert fast.lut is not None
+    monkeypatch.setattr(seed_mod, "LUT_MAX", 10)
+    slow = seed_mod.IdLabels(n, seed, neg)
+    assert slow.lut is None
+    got, want = fast.of(max_id), slow.of(max_id)
+    assert np.array_equal(got, want)
+    assert set(np.unique(got[max_id == -1])) == {0}
+    assert (got == 1).sum() == np.isin(max_id, seed).sum() > 0 and (got == 2).sum() == np.isin(max_id, neg).sum() > 0

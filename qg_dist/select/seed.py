@@ -82,8 +82,8 @@ class IdLabels:
             self.lut[self.seed] = 1
 
     def of(self, max_id: np.ndarray) -> np.ndarray:
-        if self.lut is not None:
-            return self.lut[np.where(max_id >= 0, max_id, len(self.lut) - 1)]
+        if self.lut is not None:  # an empty pixel's -1 indexes the table's last slot, n: neither
+            return self.lut[max_id]
         out = np.zeros(max_id.shape, np.int8)
         out[np.isin(max_id, self.negative)] = 2
         out[np.isin(max_id, self.seed)] = 1
