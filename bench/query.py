@@ -197,7 +197,7 @@ def speed(args) -> None:
     import pyarrow.parquet as pq
 
     t = pq.read_table(data / "batch" / "instances.parquet").to_pylist()
-    per = {s: sum(r[f"time_{s}_s"] for r in t) for s in ("segment", "lift", "fusion", "cluster", "completion")}
+    per = {s: sum(r[f"time_{s}_s"] for r in t) for s in ("segment", "lift", "fusion", "cluster", "consistency", "completion")}
     print("| batch stage sums (s) | " + ", ".join(f"{k} {v:.2f}" for k, v in per.items()) + " |")
 
 

@@ -5,8 +5,9 @@ mask's bounding box instead of the whole view.
 
 ``of_view`` counts every valid pixel of the view twice (inside the mask, inside its boundary band) and grows
 and erodes the whole frame ``band`` times: ~7 ms for an empty 960x540 mask, ~10 ms for a small one, paid by
-every (query, view) pair. A query answered by a resident service (qg serve) sees its object in a few of its
-views, so that is the cost of a warm query. Here:
+every (query, view) pair: most of a batch's lift time (20 queries x 24 views), and most of a warm query
+in a resident service (qg serve), whose object shows in a few of its views. The query run's ``Lifter``
+uses this. Here:
 
 * an empty mask has no votes and its negative weight is 0 (1 with no band): no pixel is looked at beyond
   the ``any()`` that finds it empty;

@@ -18,6 +18,7 @@ from qg_dist.query.candidates import ViewCandidates, ViewTotals
 from qg_dist.query.lift import auto_band
 from qg_dist.query.views import RenderedView
 from qg_dist.run.cache import RunCache
+from qg_dist.run.fastlift import candidates_of_mask
 from qg_dist.segment.base import SegView
 from qg_dist.util.images import to_uint8
 
@@ -64,8 +65,9 @@ class Lifter:
                 for v in views]
 
     def candidates_of(self, v: RenderedView, mask: np.ndarray, band: int) -> ViewCandidates:
-        """One (query, view) pair's candidates."""
-        return ViewCandidates.of_view(v, mask, self.totals[v.index], band=band)
+        """One (query, view) pair's candidates: ``ViewCandidates.of_view``, computed on the mask's box
+        (run/fastlift.py; an empty mask costs nothing)."""
+        return candidates_of_mask(v, mask, self.totals[v.index], band=band)
 
     def keep(self, text: str, v: RenderedView, c: ViewCandidates) -> None:
         """Keep a pair's candidates for later runs (here: the run cache)."""

@@ -8,9 +8,9 @@ everything that does not depend on the query is made once:
 * each view's segmenter input (``SegView``) is made once and kept; its image, the 8-bit render as float
   (what ``Lifter.lift`` gives a segmenter), only when a segmenter first looks at it (``LazySegView``): the
   annotations segmenter never does, an image segmenter pays it once per view, not once per query;
-* candidates of a (query, view) pair come from ``candidates_of_mask`` (qg_dist/run/fastlift.py: O(mask),
-  nothing for the views where the query's mask is empty) and stay in memory (an LRU of
-  ``keep_bytes``), not in the run cache: at ~1 ms a view they cost less to make again than to read back.
+* candidates of a (query, view) pair (made in O(mask) by ``Lifter``, qg_dist/run/fastlift.py) stay in
+  memory (an LRU of ``keep_bytes``), not in the run cache: at ~1 ms a view they cost less to make again
+  than to read back.
 
 The label channels an annotations query needs are made ahead by ``QuerySession.warm`` (every set its
 vocabulary names, carried by one render pass per view), so a warm text query renders nothing.
@@ -22,7 +22,6 @@ import numpy as np
 
 from qg_dist.cameras.model import Camera
 from qg_dist.query.views import RenderedView
-from qg_dist.run.fastlift import candidates_of_mask
 from qg_dist.run.lift import Lifter
 from qg_dist.segment.base import SegView
 from qg_dist.util.images import to_uint8
@@ -80,9 +79,6 @@ class ResidentLifter(Lifter):
 
     def segviews(self, views: list[RenderedView]) -> list[LazySegView]:
         return [self.segview(v) for v in views]
-
-    def candidates_of(self, v: RenderedView, mask: np.ndarray, band: int):
-        return candidates_of_mask(v, mask, self.totals[v.index], band=band)
 
     def keep(self, text: str, v: RenderedView, c) -> None:
         self._cands.put((text, v.index), c)
