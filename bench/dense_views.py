@@ -3,7 +3,8 @@
     python bench/dense_views.py --gaussians 1e7 --views 3 --res 1024 --executor ray
     python bench/dense_views.py --gaussians 1e6 --views 4 --res 768            # a quicker run
 
-A labelled city (``qg synth city``, held-out seed 21) is tiled into a store; ``--views`` oblique aerial views
+A labelled city (``qg synth city``, seed 21 by default: a tuning seed, the completion hull was chosen on
+it; ``--seed 23`` for a held-out figure) is tiled into a store; ``--views`` oblique aerial views
 of the whole city at ``--res`` x ``--res`` are generated (so every object is seen by at most that many query
 views, as in a real capture); every instance whose centroid some view sees is queried by its text through
 ``qg batch STORE`` (clean masks, ``--executor``), and each result is scored in 3D against the labels:
