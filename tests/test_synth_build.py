@@ -186,3 +186,21 @@ def test_city_grows_with_n_and_keeps_texts_unique():
     texts = [i.text for i in big.layout.instances]
     assert len(texts) > 2 * n1 and len(set(texts)) == len(texts)
     assert sum(c for _, c in big.work) == 4_000_000
+
+
+def test_background_clouds_stop_growing_past_the_reference_size():
+    """Haze, floaters and sky keep their opacity at any N: their count is a share of N up to CLOUD_REF_N
+    and that of CLOUD_REF_N beyond it, so a 10^7 city is not ten times as foggy as a 10^6 one."""
+    from qg_dist.synth.city import REGIME
+    from qg_dist.synth.layout import CLOUD_REF_N, finalize
+    from qg_dist.synth.primitives import CLOUD
+
+    def cloud_count(n: int) -> int:
+        layout = REGIME.layout(n, 3)
+        work = finalize(layout, n)
+        return sum(c for p, c in work if p.kind == CLOUD)
+
+    small, ref, big = cloud_count(CLOUD_REF_N // 4), cloud_count(CLOUD_REF_N), cloud_count(8 * CLOUD_REF_N)
+    assert 0 < small < ref
+    assert abs(small * 4 - ref) <= 0.02 * ref  # proportional up to the reference size
+    assert abs(big - ref) <= 0.02 * ref  # flat beyond it

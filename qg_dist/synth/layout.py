@@ -140,6 +140,9 @@ def allocate(weights: np.ndarray, n: int) -> np.ndarray:
     return base
 
 
+CLOUD_REF_N = 1_000_000  # scene size up to which background clouds take their fraction of N
+
+
 def finalize(layout: Layout, n: int) -> list[tuple[Patch, int]]:
     """Resolve cloud fractions, give every patch its Gaussian count (sum exactly n), drop instances that
     got no Gaussian, number the rest 0..K-1, pick unique texts, and split big patches into strips.
@@ -148,10 +151,15 @@ def finalize(layout: Layout, n: int) -> list[tuple[Patch, int]]:
     random-stream key."""
     surf = [p for p in layout.patches if p.kind != CLOUD]
     wsum = sum(p.weight for p in surf)
-    frac = sum(p.extra.get("fraction", 0.0) for p in layout.patches if p.kind == CLOUD)
+    # a cloud's Gaussians keep their opacity at any N, so its optical depth grows with its count: beyond
+    # CLOUD_REF_N its count stays that of CLOUD_REF_N (the same haze over the same city, not 10x thicker at
+    # 10^7, where a far building held a third of its own pixels' weight). Scenes up to CLOUD_REF_N are
+    # unchanged to the byte.
+    shrink = min(1.0, CLOUD_REF_N / n) if n > 0 else 1.0
+    frac = sum(p.extra.get("fraction", 0.0) for p in layout.patches if p.kind == CLOUD) * shrink
     for p in layout.patches:
         if p.kind == CLOUD:
-            p.weight = wsum * p.extra["fraction"] / max(1e-9, 1.0 - frac)
+            p.weight = wsum * (p.extra["fraction"] * shrink) / max(1e-9, 1.0 - frac)
     counts = allocate([p.weight for p in layout.patches], n)
     per_inst = np.zeros(len(layout.instances), np.int64)
     for p, c in zip(layout.patches, counts):
