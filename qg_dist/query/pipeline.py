@@ -73,21 +73,28 @@ class Evidence:
     views_used: int
     masks: list  # per view with a mask: consistency.ViewMask
 
-    def hull_for(self, core: np.ndarray, cfg) -> str:
+    def showing(self, core: np.ndarray) -> list:
+        """The views with a mask that show the instance ``core`` (consistency.covering)."""
+        return covering(self.masks, core)
+
+    def hull_for(self, core: np.ndarray, cfg, views: list | None = None) -> str:
         """The completion hull of instance ``core``: cfg.completion_hull, where ``auto`` is the oriented box
         when at most cfg.completion_few_views views show it (few views see one side of it: the convex hull
         of what they win is a shell's cap, the box closes the unseen side) and the convex hull otherwise
-        (views all around sample the whole surface; a box would take in what dilated masks leak)."""
+        (views all around sample the whole surface; a box would take in what dilated masks leak). ``views``:
+        ``showing(core)`` when the caller has it."""
         if cfg.completion_hull != "auto":
             return cfg.completion_hull
-        return "box" if len(covering(self.masks, core)) <= cfg.completion_few_views else "convex"
+        views = self.showing(core) if views is None else views
+        return "box" if len(views) <= cfg.completion_few_views else "convex"
 
-    def consistent(self, positions, ids: np.ndarray, core: np.ndarray, threshold: float) -> np.ndarray:
+    def consistent(self, positions, ids: np.ndarray, core: np.ndarray, threshold: float,
+                   views: list | None = None) -> np.ndarray:
         """The ``ids`` whose centres project into enough of the masks of the views that show the instance
-        ``core`` (all of them when off)."""
+        ``core`` (all of them when off). ``views``: ``showing(core)`` when the caller has it."""
         if threshold <= 0 or len(ids) == 0:
             return ids
-        views = covering(self.masks, core)
+        views = self.showing(core) if views is None else views
         return ids[consistent(ids, positions.take(ids), views, threshold)]
 
 
@@ -143,10 +150,11 @@ def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig)
         return [np.unique(c) for c in cores]
     out = []
     for c in cores:
+        views = ev.showing(c)  # once per core: the hull choice and the consistency of what it adds
         full = complete_instance(positions, c, ev.votes, resolution=cfg.completion_resolution,
-                                 dilate=cfg.completion_dilate, hull=ev.hull_for(c, cfg))
+                                 dilate=cfg.completion_dilate, hull=ev.hull_for(c, cfg, views))
         added = np.setdiff1d(full, c, assume_unique=True)
-        out.append(np.union1d(c, ev.consistent(positions, added, c, cfg.consistency)))
+        out.append(np.union1d(c, ev.consistent(positions, added, c, cfg.consistency, views)))
     return out
 
 
