@@ -1,15 +1,20 @@
 """Dense scenes seen from few views: 3D recall and precision per instance through the store (and Ray).
 
-    python bench/dense_views.py --gaussians 1e7 --views 3 --res 1024 --executor ray
+    python bench/dense_views.py --kind street --gaussians 1e7 --seed 23 --views 3 --res 1024 --executor ray
     python bench/dense_views.py --gaussians 1e6 --views 4 --res 768            # a quicker run
 
-A labelled city (``qg synth city``, seed 21 by default: a tuning seed, the completion hull was chosen on
+A labelled scene (``qg synth KIND``, seed 21 by default: a tuning seed, the completion hull was chosen on
 it; ``--seed 23`` for a held-out figure) is tiled into a store; ``--views`` oblique aerial views
-of the whole city at ``--res`` x ``--res`` are generated (so every object is seen by at most that many query
-views, as in a real capture); every instance whose centroid some view sees is queried by its text through
-``qg batch STORE`` (clean masks, ``--executor``), and each result is scored in 3D against the labels:
-precision and recall of the id sets, per instance and per class. The issue's bar: recall >= 0.70 at
-precision >= 0.90 per instance.
+of the whole scene at ``--res`` x ``--res`` are generated (so every object is seen by at most that many query
+views, as in a real capture). ``--kind city`` grows the city with N (an object keeps its ~2,700 Gaussians
+for a car at any N: a larger city, not a denser one); ``--kind street`` keeps one layout at every N, so at
+10^7 a car has ~30,000 Gaussians: the dense scene of the issue. An instance counts as seen by a view
+when its true mask there covers at least ``--min-px`` pixels (64: 8 x 8; label channels rendered from the
+store; an object whose centre is in the frame but which covers a few pixels or is hidden is not asked
+for: no view shows it, and the report says how many were left out so). The seen instances, round robin
+over the classes, are queried by their text through ``qg batch STORE`` (clean masks, ``--executor``), and
+each result is scored in 3D against the labels: precision and recall of the id sets, per instance and per
+class. The issue's bar: recall >= 0.70 at precision >= 0.90 per instance.
 """
 
 from __future__ import annotations
@@ -31,7 +36,9 @@ sys.path.insert(0, str(ROOT))
 from qg_dist.cameras.generate import generate_views  # noqa: E402
 from qg_dist.cameras.inria_json import write_cameras_json  # noqa: E402
 from qg_dist.scene.io import load_scene  # noqa: E402
+from qg_dist.render.channels import LabelSets, coverage_masks  # noqa: E402
 from qg_dist.scene.labels import read_instances  # noqa: E402
+from qg_dist.sources import open_source  # noqa: E402
 
 
 def qg(*args: str) -> float:
@@ -44,6 +51,8 @@ def qg(*args: str) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--kind", choices=["city", "street", "indoor"], default="city")
+    ap.add_argument("--min-px", type=int, default=64, help="true-mask pixels for a view to count as seeing an instance")
     ap.add_argument("--gaussians", type=float, default=1e7)
     ap.add_argument("--seed", type=int, default=21)
     ap.add_argument("--views", type=int, default=3)
@@ -56,10 +65,10 @@ def main() -> None:
     ap.add_argument("--out", help="append the markdown to this file")
     args = ap.parse_args()
     n = int(args.gaussians)
-    d = Path(args.data) / f"city-{n}-s{args.seed}"
+    d = Path(args.data) / f"{args.kind}-{n}-s{args.seed}"
     t_synth = t_tile = 0.0
     if not (d / "labels.npy").is_file():
-        t_synth = qg("synth", "city", "--gaussians", str(n), "--seed", str(args.seed), "--out", str(d), "--quiet",
+        t_synth = qg("synth", args.kind, "--gaussians", str(n), "--seed", str(args.seed), "--out", str(d), "--quiet",
                      "--cameras", "16")
     store = d / "store.zarr"
     if not store.is_dir():
@@ -86,12 +95,29 @@ def main() -> None:
             seen.append((i, k))
     by_cls: dict[str, list] = {}
     for i, k in seen:
-        by_cls.setdefault(i.attributes.get("class", i.category), []).append((i, k))
-    picked = []
-    while len(picked) < args.queries and any(by_cls.values()):
+        by_cls.setdefault(i.attributes.get("class", i.category), []).append(i)
+    order = []  # round robin over the classes
+    while any(by_cls.values()):
         for c in sorted(by_cls):
-            if by_cls[c] and len(picked) < args.queries:
-                picked.append(by_cls[c].pop(0))
+            if by_cls[c]:
+                order.append(by_cls[c].pop(0))
+    src = open_source(store).labelled(None)
+    picked, hidden = [], 0
+    for start in range(0, len(order), 32):  # label channels of 32 candidates per pass, until enough are seen
+        chunk = order[start:start + 32]
+        spec = LabelSets(tuple((i.id,) for i in chunk))
+        px = np.zeros((len(cams), len(chunk)), np.int64)
+        for v, cam in enumerate(cams):
+            r = src.render(cam, channels=spec)
+            px[v] = coverage_masks(r.feature, r.alpha, spec.n).sum(axis=(1, 2))
+        for j, i in enumerate(chunk):
+            k = int((px[:, j] >= args.min_px).sum())
+            if k == 0:
+                hidden += 1
+            elif len(picked) < args.queries:
+                picked.append((i, k))
+        if len(picked) >= args.queries:
+            break
     qfile = d / "queries.txt"
     qfile.write_text("\n".join(i.text for i, _ in picked) + "\n")
     out = d / f"out-{args.views}-{args.res}-{args.executor}"
@@ -104,12 +130,13 @@ def main() -> None:
     got: dict[str, np.ndarray] = {}
     for r in rows:
         got.setdefault(r["query"], []).append(np.asarray(r["gaussian_ids"], np.int64))
-    lines = [f"## Dense city seen from few views ({time.strftime('%Y-%m-%d')})", "",
+    lines = [f"## Dense {args.kind} seen from few views ({time.strftime('%Y-%m-%d')})", "",
              f"Command: `python bench/dense_views.py {' '.join(sys.argv[1:])}`. Machine: {platform.machine()}, "
-             f"{os.cpu_count()} cores, Python {platform.python_version()}. City {n:,} Gaussians (seed {args.seed}), "
+             f"{os.cpu_count()} cores, Python {platform.python_version()}. {args.kind.title()} of {n:,} Gaussians (seed {args.seed}), "
              f"store {store.name}, {args.views} aerial views at {args.res}x{args.res}; `qg batch --executor "
              f"{args.executor}` of {len(picked)} queries: {t_batch:.0f} s (synth {t_synth:.0f} s, tile {t_tile:.0f} s "
-             "when made now).", "",
+             f"when made now). Seen: true mask >= {args.min_px} px in a view; {hidden} candidates (centre in a frame) "
+             "that no view shows so were left out before enough seen ones were found.", "",
              "| query | class | views | GT | pred | precision | recall | bar met |", "|---|---|---:|---:|---:|---:|---:|---|"]
     stats = []
     for i, k in picked:

@@ -96,6 +96,7 @@ class QueryConfig:
     completion_hull: str = _f("auto", "completion region: voxel (closed, dilated voxel hull), convex (convex hull, grown by the dilation), box (the oriented bounding box, grown by the dilation) or auto (box when at most completion_few_views views show the instance: a shell seen from one side; else convex)",
                               choices=("voxel", "convex", "box", "auto"))
     completion_few_views: int = _f(4, "completion_hull auto: an instance shown by at most this many views gets the box", ge=0)
+    completion_support: bool = _f(True, "completion_hull box: also the column under the instance down to the ground it rests on (an object seen from above lifts its top only)")
     completion_resolution: int = _f(96, "voxels along the instance's longest side for the completion hull", ge=2, le=1024)
     completion_dilate: int = _f(1, "voxels the hull is grown by (thin parts, second surface layers)", ge=0)
     multi_min_size: int = _f(30, "--multi: smallest phase-1 cluster returned as an instance (Gaussians)", ge=1)
@@ -144,7 +145,7 @@ class RunConfig:
     executor: str = _f("local", "local (in-process) or ray (tile actors on a Ray cluster; the scene must be a tile store)",
                        choices=("local", "ray"))
     view_batch: int = _f(8, "views rendered, segmented and persisted together: the unit of resume", ge=1)
-    tile_cache_mb: float = _f(512.0, "STORE: most MB kept between views (loaded tiles, their centres and labels; 0: none)",
+    tile_cache_mb: float = _f(256.0, "STORE: most MB kept between views (loaded tiles, their centres and labels; 0: none)",
                               ge=0.0)
 
 

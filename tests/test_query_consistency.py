@@ -73,3 +73,26 @@ def test_auto_completion_hull_is_the_box_only_for_an_instance_few_views_show():
     assert many.hull_for(core, cfg) == "convex"
     fixed = QueryConfig(completion_hull="voxel")
     assert few.hull_for(core, fixed) == "voxel" and many.hull_for(core, fixed) == "voxel"
+
+
+def test_a_core_too_small_to_cluster_is_not_completed():
+    """Clustering returns at most min_samples points unjudged: a hull over three Gaussians, one of them far
+    off, would take in everything between them; a larger core is completed as before."""
+    from qg_dist.config import QueryConfig
+    from qg_dist.query.lift import Votes
+    from qg_dist.query.pipeline import Evidence, complete
+    from qg_dist.query.positions import as_positions
+
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, 100, (5000, 3))  # a scene's worth of Gaussians between the far-apart points
+    pos[:40] = rng.normal(10, 0.5, (40, 3))  # an object
+    pos[40] = [90, 90, 90]  # far behind it
+    positions = as_positions(pos.astype(np.float32))
+    empty = Votes(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    cfg = QueryConfig()
+    ev = Evidence(empty, [], 0, [])
+    tiny = np.array([0, 1, 40], np.int64)
+    assert np.array_equal(complete(positions, [tiny], ev, cfg)[0], tiny)
+    core = np.arange(0, 40, 2, dtype=np.int64)  # 20 > min_samples: the box of the object adds the rest of it
+    got = complete(positions, [core], ev, cfg)[0]
+    assert np.isin(np.arange(40), got).mean() > 0.7 and len(got) < 200

@@ -186,3 +186,32 @@ def test_convex_members_by_facet_planes_equals_the_delaunay_reference(seed):
         ref = convex_members_delaunay(core, cand, margin=margin)
         assert fast.any() and not fast.all()
         assert np.array_equal(fast, ref)
+
+
+def test_support_completion_takes_the_column_under_a_roof_down_to_the_ground():
+    """A box building (walls 0..6 m) on a ground plane, seen from above: only its roof is lifted. The
+    column under the roof down to the ground layer is its walls; the ground, the neighbour beside it and
+    anything above the roof stay out; a roof with nothing under it gets nothing."""
+    from qg_dist.query.complete import support_members
+
+    rng = np.random.default_rng(2)
+    ground = np.column_stack([rng.uniform(-20, 20, 40000), rng.uniform(-20, 20, 40000), rng.normal(0, 0.02, 40000)])
+    t = rng.uniform(0, 1, (4, 2000))
+    h = rng.uniform(0.1, 6.0, (4, 2000))
+    walls = np.concatenate([np.column_stack([-4 + 8 * t[0], np.full(2000, -3.0), h[0]]),
+                            np.column_stack([-4 + 8 * t[1], np.full(2000, 3.0), h[1]]),
+                            np.column_stack([np.full(2000, -4.0), -3 + 6 * t[2], h[2]]),
+                            np.column_stack([np.full(2000, 4.0), -3 + 6 * t[3], h[3]])])
+    roof = np.column_stack([rng.uniform(-4, 4, 3000), rng.uniform(-3, 3, 3000), np.full(3000, 6.1)])
+    neighbour = np.column_stack([rng.uniform(6, 9, 500), rng.uniform(-3, 3, 500), rng.uniform(0.1, 5, 500)])
+    bird = np.array([[0.0, 0.0, 9.0]])
+    cand = np.concatenate([ground, walls, neighbour, bird])
+    got = support_members(roof, cand, np.array([0.0, 0.0, 1.0]), margin=0.15)
+    n_g, n_w = len(ground), len(walls)
+    assert got[n_g:n_g + n_w].mean() > 0.95  # the walls
+    assert got[:n_g].mean() < 0.01 and not got[n_g + n_w:].any()  # not the ground, the neighbour, the bird
+    # the same scene with y up (a capture's frame): the same answer
+    swap = [0, 2, 1]
+    got_y = support_members(roof[:, swap], cand[:, swap], np.array([0.0, 1.0, 0.0]), margin=0.15)
+    assert np.array_equal(got, got_y)
+    assert not support_members(roof, bird, np.array([0.0, 0.0, 1.0])).any()  # nothing under it

@@ -65,6 +65,29 @@ def test_dilate_and_erode_match_full_frame_morphology():
         assert np.array_equal(erode(big, r), ndimage.binary_erosion(big, sq, iterations=r, border_value=0))
 
 
+def test_seed_core_keeps_the_main_body_and_small_seeds_whole():
+    from qg_dist.query.cluster import ClusterParams
+    from qg_dist.query.positions import as_positions
+    from qg_dist.select.seed import seed_core
+
+    rng = np.random.default_rng(3)
+    body = rng.normal(0, 0.3, (300, 3))  # the object
+    behind = rng.normal(0, 0.05, (20, 3)) + [0, 0, 6.0]  # what lies behind it, caught by the mask's core
+    floater = np.array([[9.0, 9.0, 0.0]])
+    pos = np.concatenate([body, behind, floater])
+    perm = rng.permutation(len(pos))  # ids in scene order, not grouped
+    centres = np.empty_like(pos)
+    centres[perm] = pos
+    scene = as_positions(centres)
+    ids = np.sort(perm)
+    params = ClusterParams.of()
+    core = seed_core(ids, scene, params)
+    body_ids = perm[:300]
+    assert np.isin(core, body_ids).all() and np.isin(body_ids, core).mean() >= 0.9  # a tail point may be noise
+    few = np.sort(perm[300:305])  # too few to cluster: kept whole
+    assert np.array_equal(seed_core(few, scene, params), few)
+
+
 # -- judging and view choice ---------------------------------------------------------------------------------
 
 def test_judge_keeps_a_good_mask_and_refuses_the_bad_ones():

@@ -31,8 +31,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--every", type=int, default=1, metavar="K", help="render every K-th camera only")
     p.add_argument("--scale", type=float, default=1.0, help="resolution factor applied to every camera")
     p.add_argument("--contact-sheet", metavar="PNG", help="also write an overview sheet of all rendered views")
-    p.add_argument("--tile-cache-mb", type=float, default=512, metavar="MB",
-                   help="STORE: most MB of loaded tiles kept between views (default 512; 0: none)")
+    p.add_argument("--tile-cache-mb", type=float, default=256, metavar="MB",
+                   help="STORE: most MB of loaded tiles kept between views (default 256; 0: none; none kept "
+                        "for a single view, which reads each tile once)")
     add_config_arg(p)
     p.set_defaults(run=run)
 
@@ -47,8 +48,12 @@ def run(args: argparse.Namespace) -> int:
         raise QGInputError(None, f"--scale must be > 0, got {args.scale}")
     if args.tile_cache_mb < 0:
         raise QGInputError(None, f"--tile-cache-mb must be >= 0, got {args.tile_cache_mb}")
-    source = open_source(args.scene, cache_bytes=int(args.tile_cache_mb * (1 << 20)))
-    cams = load_views(args.cameras, source, cfg.views)[:: args.every]
+    cams = load_views(args.cameras, None, cfg.views)[:: args.every] if args.cameras else None
+    # one view reads each tile once: a cache would only hold memory (peak RSS flat in N, BENCHMARKS.md)
+    keep = 0 if cams is not None and len(cams) == 1 else int(args.tile_cache_mb * (1 << 20))
+    source = open_source(args.scene, cache_bytes=keep)
+    if cams is None:
+        cams = load_views(None, source, cfg.views)[:: args.every]
     if args.scale != 1.0:
         cams = [c.scaled(args.scale) for c in cams]
     out = Path(args.out)

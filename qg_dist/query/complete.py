@@ -122,6 +122,38 @@ def box_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, margin: float = 0
     return np.all((b >= lo) & (b <= hi), axis=1)
 
 
+def support_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *, margin: float = 0.0,
+                    bins: int = 64) -> np.ndarray:
+    """bool [m]: which of cand_pos lie in the column under core_pos down to what it rests on. An object
+    seen from above (a roof, a canopy, a car's top) lifts its top only; things rest on the ground, so its
+    unseen part is the column under its top. The column: the core's footprint on the plane normal to
+    ``up`` (the box on the footprint's principal axes, grown by ``margin``), below the core's lowest centre. The ground: the
+    densest of ``bins`` height bins of the candidates in the column (a ground layer spans the whole
+    footprint; walls, a trunk or legs spread over heights); the column ends one bin above it. Nothing when
+    the column holds fewer than 2 bins' worth of candidates (the object floats, or nothing is under it)."""
+    up = np.asarray(up, np.float64)
+    up = up / max(float(np.linalg.norm(up)), 1e-12)
+    out = np.zeros(len(cand_pos), bool)
+    if len(core_pos) < 3 or len(cand_pos) == 0:
+        return out
+    h = core_pos @ up
+    flat = core_pos - np.outer(h, up)
+    centre = flat.mean(axis=0)
+    _, vecs = np.linalg.eigh(np.cov((flat - centre).T))
+    axes = vecs[:, ::-1].T[:2]  # the two largest principal axes: they span the plane normal to up
+    a = (flat - centre) @ axes.T
+    lo, hi = a.min(axis=0) - margin, a.max(axis=0) + margin
+    ch = cand_pos @ up
+    b = (cand_pos - np.outer(ch, up) - centre) @ axes.T
+    col = np.all((b >= lo) & (b <= hi), axis=1) & (ch < h.min())
+    if col.sum() < 2 * bins:
+        return out
+    counts, edges = np.histogram(ch[col], bins=bins)
+    ground = edges[int(np.argmax(counts)) + 1]
+    out[col] = ch[col] > ground
+    return out
+
+
 def contradicted(ids: np.ndarray, votes: Votes) -> np.ndarray:
     """bool [m]: Gaussians that won more pixels outside the masks than inside."""
     pos = np.searchsorted(votes.ids, ids)
@@ -133,9 +165,11 @@ def contradicted(ids: np.ndarray, votes: Votes) -> np.ndarray:
 
 
 def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resolution: int = 96,
-                      dilate: int = 1, hull: str = "voxel") -> np.ndarray:
-    """Sorted ids: core_ids plus the uncontradicted Gaussians inside their hull. positions: the scene's
-    [N, 3] array or a positions source (a store reads only the tiles whose bounds meet the box)."""
+                      dilate: int = 1, hull: str = "voxel", support_up: np.ndarray | None = None) -> np.ndarray:
+    """Sorted ids: core_ids plus the uncontradicted Gaussians inside their hull, and with ``support_up`` (a
+    world up) those of the column under the core down to its ground (``support_members``; the column is
+    searched to 3 times the core's extent below it). positions: the scene's [N, 3] array or a positions
+    source (a store reads only the tiles whose bounds meet the box)."""
     positions = as_positions(positions)
     core_ids = np.unique(core_ids)
     if len(core_ids) == 0:
@@ -155,5 +189,11 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
     else:
         raise ValueError(f"unknown hull {hull!r} (voxel, convex, box)")
     add = cand[inside]
+    if support_up is not None:
+        up = np.asarray(support_up, np.float64) / max(float(np.linalg.norm(support_up)), 1e-12)
+        depth = 3.0 * float(np.linalg.norm(hi - lo)) + margin
+        below_lo, below_hi = np.minimum(lo, lo - depth * up), np.maximum(hi, hi - depth * up)
+        col, col_pos = positions.in_box_positions(below_lo - margin, below_hi + margin)
+        add = np.union1d(add, col[support_members(core_pos, col_pos.astype(np.float64), up, margin=margin)])
     add = add[~contradicted(add, votes)]
     return np.union1d(core_ids, add)

@@ -15,6 +15,7 @@ import numpy as np
 
 from qg_dist.config import QueryConfig
 from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, single_hdbscan
+from qg_dist.cameras.up import up_from_cameras
 from qg_dist.query.complete import complete_instance
 from qg_dist.query.consistency import consistent, covering
 from qg_dist.query.candidates import ViewCandidates
@@ -88,6 +89,11 @@ class Evidence:
         views = self.showing(core) if views is None else views
         return "box" if len(views) <= cfg.completion_few_views else "convex"
 
+    def up(self) -> np.ndarray | None:
+        """The world up from the cameras of the views with a mask (cameras/up.py), None without any."""
+        cams = [m.camera for m in self.masks if m.camera is not None]
+        return up_from_cameras(cams) if cams else None
+
     def consistent(self, positions, ids: np.ndarray, core: np.ndarray, threshold: float,
                    views: list | None = None) -> np.ndarray:
         """The ``ids`` whose centres project into enough of the masks of the views that show the instance
@@ -145,14 +151,21 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
 
 def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig) -> list[np.ndarray]:
     """Recall completion of each core (or the cores as sorted sets when off): what it adds must also be
-    consistent with the masks."""
+    consistent with the masks. A core of at most ``min_samples`` Gaussians is kept as it is: clustering
+    returns so few points unjudged, and a hull over them is a guess (three Gaussians of a 5-pixel mask, one
+    of them far behind the object, boxed a third of a city)."""
     if not cfg.completion:
         return [np.unique(c) for c in cores]
     out = []
     for c in cores:
+        if len(np.unique(c)) <= cfg.min_samples:
+            out.append(np.unique(c))
+            continue
         views = ev.showing(c)  # once per core: the hull choice and the consistency of what it adds
+        hull = ev.hull_for(c, cfg, views)
+        up = ev.up() if cfg.completion_support and hull == "box" else None
         full = complete_instance(positions, c, ev.votes, resolution=cfg.completion_resolution,
-                                 dilate=cfg.completion_dilate, hull=ev.hull_for(c, cfg, views))
+                                 dilate=cfg.completion_dilate, hull=hull, support_up=up)
         added = np.setdiff1d(full, c, assume_unique=True)
         out.append(np.union1d(c, ev.consistent(positions, added, c, cfg.consistency, views)))
     return out

@@ -2,7 +2,9 @@
 
 1. **Click.** SAM masks the clicked view from the user's points (1 positive, 0 negative) and box: M_0.
 2. **Seed.** ``lift_seed``: the Gaussians M_0 lifts through the view's max-weight map (shrunk by the
-   boundary band, purity 1/2), S. **Negatives**: the Gaussians of a ring just outside M_0 and under the
+   boundary band, purity 1/2); of those, ``seed_core``: the largest part of their centres linked at the
+   reducer's phase-1 eps (what a gap separates from it goes: a few Gaussians behind a thin object, a
+   floater), S. **Negatives**: the Gaussians of a ring just outside M_0 and under the
    negative clicks, less S: what the user's view says the object is not.
 3. **Prompt the other views.** In each query view the seed's *shown* pixels (``shown_pixels``: those S
    wins; where they are fewer than ``min_pixels``, also those inside its projected footprint whose visible
@@ -18,8 +20,8 @@
    times the box around the shown pixels (not the whole frame). A mask failing any test is dropped: the
    view adds no evidence, for or against. Every view is prompted from the seed, never from another view's mask, so
    a wrong mask cannot carry over into the next view.
-5. **Grow** (``rounds``). The seed becomes S plus the Gaussians that at least ``support`` kept masks lift
-   (agreement of independent views, so one wrong mask cannot add its Gaussians alone); views not kept yet
+5. **Grow** (``rounds``). The seed becomes the core of S plus the Gaussians that at least ``support``
+   kept masks lift (agreement of independent views, so one wrong mask cannot add its Gaussians alone); views not kept yet
    are prompted again from it, within what is left of the ``views`` budget.
 
 The kept masks then go through the same lifting, fusion, clustering and completion as a text query's
@@ -42,9 +44,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from qg_dist.config import SelectConfig
+from qg_dist.query.cluster import ClusterParams
 from qg_dist.query.views import RenderedView
 from qg_dist.select.pixels import dilate, erode, spread_points
-from qg_dist.select.seed import IdLabels, click_ids, lift_seed, ring_ids, shown_pixels
+from qg_dist.select.seed import IdLabels, click_ids, lift_seed, ring_ids, seed_core, shown_pixels
 
 MIN_ANGLE_DEG = 20.0  # views prompted first are at least this far apart, seen from the seed
 
@@ -146,10 +149,13 @@ def _extent(pts: np.ndarray) -> float:
 
 
 def propagate(views: Mapping[int, RenderedView], query_views: list[int], click: Click, predict: Predictor,
-              positions, n_gaussians: int, cfg: SelectConfig, *, band: Callable[[RenderedView], int]) -> Propagation:
+              positions, n_gaussians: int, cfg: SelectConfig, *, band: Callable[[RenderedView], int],
+              cluster: ClusterParams | None = None) -> Propagation:
     """The kept masks of a click (see the module docstring). ``views[i]``: the RenderedView of camera i;
     ``query_views``: the views to prompt; ``predict(view, points=, labels=, box=)``: SAM on a view;
-    ``positions``: the scene's centres (``take``); ``band(view)``: its boundary band in pixels."""
+    ``positions``: the scene's centres (``take``); ``band(view)``: its boundary band in pixels;
+    ``cluster``: the density clustering of the seed's core (default: the QueryConfig defaults')."""
+    cluster = ClusterParams.of() if cluster is None else cluster
     t: dict[str, float] = {"sam": 0.0, "prompt": 0.0}
     v0 = views[click.view]
     t0 = time.perf_counter()
@@ -161,11 +167,12 @@ def propagate(views: Mapping[int, RenderedView], query_views: list[int], click: 
         return Propagation({}, outcomes, np.zeros(0, np.int64), np.zeros(0, np.int64), t)
     t0 = time.perf_counter()
     b0 = band(v0)
-    seed0 = lift_seed(v0, m0, band=b0)
-    neg = ring_ids(v0, m0, inner=b0, width=max(2 * b0, 4), exclude=seed0)
+    lifted0 = lift_seed(v0, m0, band=b0)
+    seed0 = seed_core(lifted0, positions, cluster)
+    neg = ring_ids(v0, m0, inner=b0, width=max(2 * b0, 4), exclude=lifted0)
     negs = click.points[np.asarray(click.labels) == 0]
     if len(negs):
-        neg = np.union1d(neg, np.setdiff1d(click_ids(v0, negs), seed0))
+        neg = np.union1d(neg, np.setdiff1d(click_ids(v0, negs), lifted0))
     masks = {click.view: m0}
     lifted = {click.view: seed0}
     seed = seed0
@@ -176,7 +183,7 @@ def propagate(views: Mapping[int, RenderedView], query_views: list[int], click: 
         if rnd > 1:
             allv = np.concatenate([lifted[i] for i in masks])
             u, c = np.unique(allv, return_counts=True)
-            grown = np.union1d(seed0, u[c >= cfg.support])
+            grown = seed_core(np.union1d(seed0, u[c >= cfg.support]), positions, cluster)
             if len(grown) == len(seed) or budget <= 0:
                 break
             seed = grown
@@ -210,7 +217,8 @@ def propagate(views: Mapping[int, RenderedView], query_views: list[int], click: 
             shown, negpix = shown_of[i]
             t0 = time.perf_counter()
             b = band(v)
-            pos = spread_points(erode(shown, 1) if erode(shown, 1).sum() >= cfg.points else shown, cfg.points)
+            inner = erode(shown, 1)
+            pos = spread_points(inner if inner.sum() >= cfg.points else shown, cfg.points)
             away = negpix & ~dilate(shown, 2 * b)
             negp = spread_points(away, cfg.negatives) if cfg.negatives else np.zeros((0, 2))
             pts = np.concatenate([pos, negp]) if len(negp) else pos

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qg_dist.errors import QGInputError
+from qg_dist.query.cluster import ClusterParams
 from qg_dist.query.lift import auto_band
 from qg_dist.query.pipeline import QueryResult
 from qg_dist.query.views import RenderedView
@@ -119,7 +120,8 @@ def select(session, sam: SamViews, click: Click, *, multi: bool = False) -> Sele
     view = session.cams[click.view].name
     label = select_label(view, click)
     prop = propagate(_Views(session), session.view_indices(), click, sam.predict, session.source.positions,
-                     len(session.source), session.cfg.select, band=band_of(session.cfg.query.boundary_band))
+                     len(session.source), session.cfg.select, band=band_of(session.cfg.query.boundary_band),
+                     cluster=ClusterParams.of(session.cfg.query))
     timings = {"segment": prop.timings.get("sam", 0.0) + prop.timings.get("prompt", 0.0)}
     if prop.masks:
         res = session.masks_query(label, prop.masks, multi=multi, timings=timings)

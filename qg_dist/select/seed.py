@@ -4,6 +4,9 @@ Gaussians shows in another view. Pure functions of a rendered view (image + max-
 * ``lift_seed``: the Gaussians winning pixels of the mask shrunk by its boundary band, that win at least
   half of all their pixels of the view inside the mask (a Gaussian mostly outside is a neighbour whose
   edge the mask's boundary caught);
+* ``seed_core``: the seed's main body in 3D, its largest part linked at the reducer's phase-1 eps: a
+  few Gaussians of what lies behind a thin object, or a floater of the object's own label far from it,
+  win pixels in other views too, and prompts put on those ask SAM for something else;
 * ``ring_ids``: the Gaussians winning pixels of a ring just outside the mask: what the clicked view says
   the object is *not* (the stand under the guitar, the road under the car), the negative prompts of the
   other views;
@@ -20,6 +23,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from qg_dist.cameras.model import Camera
+from qg_dist.query.cluster import ClusterParams, knn_scale
+from qg_dist.query.dbscan import dbscan
 from qg_dist.query.views import RenderedView
 from qg_dist.select.pixels import dilate, erode
 
@@ -38,6 +43,23 @@ def lift_seed(v: RenderedView, mask: np.ndarray, *, band: int, purity: float = 0
     total = np.bincount(inv, minlength=len(ids))
     in_core = np.bincount(inv, weights=core.ravel()[valid], minlength=len(ids)) > 0
     return ids[in_core & (inside >= purity * np.maximum(total, 1))]
+
+
+def seed_core(ids: np.ndarray, positions, params: ClusterParams) -> np.ndarray:
+    """Sorted ids of ``ids`` (sorted) in their largest connected part: centres closer than eps are linked
+    (single linkage, DBSCAN with min_samples 1), eps = ``knn_scale`` of their own centres (``params``'
+    knn_k and eps_quantile: the reducer's phase-1 eps on the seed alone). Linkage, not density: a thin part
+    of the object (a guitar's neck, a lamp's pole) is a chain of few neighbours and stays; what a gap
+    separates goes. ``ids`` itself when they are too few (<= min_samples) to judge. O(n log n)."""
+    ids = np.asarray(ids, np.int64)
+    if len(ids) <= params.min_samples:
+        return ids
+    pts = np.asarray(positions.take(ids), np.float64)
+    eps = knn_scale(pts, params.knn_k, params.eps_quantile, sample=params.sample, seed=params.seed)
+    if eps <= 0:
+        return ids
+    lab = dbscan(pts, eps, 1)
+    return ids[lab == int(np.bincount(lab).argmax())]
 
 
 def ring_ids(v: RenderedView, mask: np.ndarray, *, inner: int, width: int, exclude: np.ndarray) -> np.ndarray:

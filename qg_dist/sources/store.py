@@ -29,7 +29,7 @@ from qg_dist.store.reader import TileStore, open_store
 from qg_dist.store.tile import Tile
 from qg_dist.util.lru import LRU
 
-DEFAULT_CACHE_BYTES = 512 << 20
+DEFAULT_CACHE_BYTES = 256 << 20
 
 
 def tile_draw_ids(tile: Tile) -> np.ndarray:
