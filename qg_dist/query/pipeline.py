@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from qg_dist.cameras.up import up_from_cameras
 from qg_dist.config import QueryConfig
 from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, single_hdbscan
-from qg_dist.cameras.up import up_from_cameras
 from qg_dist.query.complete import complete_instance
 from qg_dist.query.consistency import consistent, covering
 from qg_dist.query.candidates import ViewCandidates
