@@ -157,13 +157,15 @@ def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig)
     if not cfg.completion:
         return [np.unique(c) for c in cores]
     out = []
+    world_up = ev.up() if cfg.completion_support else None  # one per query: the views' cameras
     for c in cores:
-        if len(np.unique(c)) <= cfg.min_samples:
-            out.append(np.unique(c))
+        c = np.unique(c)
+        if len(c) <= cfg.min_samples:
+            out.append(c)
             continue
         views = ev.showing(c)  # once per core: the hull choice and the consistency of what it adds
         hull = ev.hull_for(c, cfg, views)
-        up = ev.up() if cfg.completion_support and hull == "box" else None
+        up = world_up if hull == "box" else None
         full = complete_instance(positions, c, ev.votes, resolution=cfg.completion_resolution,
                                  dilate=cfg.completion_dilate, hull=hull, support_up=up)
         added = np.setdiff1d(full, c, assume_unique=True)

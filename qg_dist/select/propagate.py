@@ -154,7 +154,7 @@ def propagate(views: Mapping[int, RenderedView], query_views: list[int], click: 
     """The kept masks of a click (see the module docstring). ``views[i]``: the RenderedView of camera i;
     ``query_views``: the views to prompt; ``predict(view, points=, labels=, box=)``: SAM on a view;
     ``positions``: the scene's centres (``take``); ``band(view)``: its boundary band in pixels;
-    ``cluster``: the density clustering of the seed's core (default: the QueryConfig defaults')."""
+    ``cluster``: the k-NN eps of the seed's core, ``seed_core`` (default: the QueryConfig defaults')."""
     cluster = ClusterParams.of() if cluster is None else cluster
     t: dict[str, float] = {"sam": 0.0, "prompt": 0.0}
     v0 = views[click.view]
