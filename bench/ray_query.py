@@ -3,6 +3,7 @@ query cold and warm, with each actor's peak RSS beside the memory it declared.
 
     python bench/ray_query.py batch --gaussians 1e6 --queries 100 --views 16 --image-scale 0.5
     python bench/ray_query.py city --gaussians 1e7 --views 16 --image-scale 0.5
+    python bench/ray_query.py scale --sizes 1e5,1e6,1e7,1e8
 
 Set-up (kept in --data for reruns): ``qg synth city --gaussians N --seed 0`` and ``qg tile --max-per-tile
 250000 --labels``; a Ray head on this machine (``ray start --head --num-cpus 2``) that every ``qg`` child
@@ -268,6 +269,52 @@ def city(args) -> list[str]:
     return out
 
 
+def scale(args) -> list[str]:
+    """One cold query per scene size (each a fresh ``qg query`` with nothing cached), through Ray."""
+    data = Path(args.data)
+    sizes = [int(float(x)) for x in args.sizes.split(",")]
+    text = args.text or "building"
+    rows = []
+    for n in sizes:
+        t0 = time.perf_counter()
+        d, store = ensure_store(n, data)
+        prep = time.perf_counter() - t0
+        work = data / f"raybench_scale_{n}"
+        subprocess.run(["rm", "-rf", str(work)], check=True)
+        work.mkdir(parents=True)
+        with RayHead(work) as head:
+            com = common_args(d, args) + ["--address", head.address, "--no-cache"]
+            run_child(QG + ["query", str(store), text, *com, "--views", "1", "--out", str(work / "warmup")],
+                      work / "warmup.log")  # numba caches, the Ray worker's first start
+            load = os.getloadavg()[0]
+            wall, rss = run_child(QG + ["query", str(store), text, *com, "--out", str(work / "cold")],
+                                  work / "cold.log")
+        info = run_info(work / "cold")
+        ex = info.get("executor", {})
+        actors = ex.get("actors", [])
+        n_tiles = json.loads((store / "zarr.json").read_text())["attributes"]["qg_tile_store"]["n_tiles"]
+        found = [line for line in (work / "cold.log").read_text().splitlines() if " #0: " in line]
+        rows.append((n, n_tiles, wall, rss, info["render_seconds"], max((a["peak_private_mib"] for a in actors),
+                     default=float("nan")), ex.get("actor_memory_declared_mib", float("nan")),
+                     sum(a["loads"] for a in actors), load, prep, bool(found)))
+        print(rows[-1], flush=True)
+    out = [
+        "## Cold query through Ray against the scene size\n",
+        f"Machine: {machine()}; {datetime.date.today()}. Command: `python bench/ray_query.py scale --sizes "
+        f"{args.sizes} --views {args.views} --image-scale {args.image_scale}`. Scenes `qg synth city --gaussians N "
+        f"--seed 0`, stores `qg tile --max-per-tile 250000 --labels` (not timed); a Ray head (2 CPUs) on this "
+        f"machine per size; one cold `qg query STORE \"{text}\"` (annotations, {args.views} views at "
+        f"{args.image_scale}x the cameras' resolution, --no-cache), after a one-view warm-up query.\n",
+        "| N | tiles | cold query s | driver peak RSS MiB | render s | actor peak private MiB | actor declared MiB "
+        "| tile loads | load avg at start | found |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for n, t, wall, rss, rs, ap, ad, loads, la, _, ok in rows:
+        out.append(f"| {n:,} | {t} | {wall:.1f} | {rss:.0f} | {rs:.1f} | {ap:.0f} | {ad:.0f} | {loads} | {la:.1f} | "
+                   f"{'yes' if ok else 'no'} |")
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="mode", required=True)
@@ -285,6 +332,15 @@ def main() -> None:
         else:
             a.add_argument("--text", help="the cold query (default: building)")
         a.set_defaults(fn=fn)
+    a = sub.add_parser("scale")
+    a.add_argument("--sizes", default="1e5,1e6,1e7,1e8")
+    a.add_argument("--views", type=int, default=16)
+    a.add_argument("--image-scale", type=float, default=0.5)
+    a.add_argument("--view-batch", type=int, default=16)
+    a.add_argument("--data", default="/tmp/qb")
+    a.add_argument("--text", help="the query (default: building)")
+    a.add_argument("--no-write", action="store_true")
+    a.set_defaults(fn=scale)
     args = p.parse_args()
     lines = args.fn(args)
     text = "\n".join(lines) + "\n"

@@ -106,3 +106,23 @@ def test_same_instances_from_every_executor(indoor_small, store_path, request, t
     for kind in KINDS[1:]:
         for a, b in zip(got["local-scene"], got[kind]):
             np.testing.assert_array_equal(a, b)
+
+
+def test_recorded_drawn_blocks_give_the_same_masks(executor, reference):
+    """A store's render records where each tile drew; a channels-only pass given that record reads only
+    the tiles that drew inside each label window, and its masks are the render pass's."""
+    kind, _, ex = executor
+    cams, spec, ref = reference
+    idx = [v.index for v in ref]
+    carried = ex.render_views(cams, idx, channels=spec)
+    drawn = [v.drawn for v in carried]
+    if kind.endswith("scene"):
+        assert all(d is None for d in drawn)
+        return
+    for d, cam in zip(drawn, (cams[i] for i in idx)):
+        assert d is not None and len(d.tiles) and len(set(d.tiles.tolist())) == len(d.tiles)
+        assert d.grid == (-(-cam.height // 16), -(-cam.width // 16)) and d.blocks().any()
+    for c in spec.chunks(1):
+        k = spec.sets.index(c.sets[0])
+        for v, m in zip(carried, ex.render_masks(cams, idx, c, drawn=drawn)):
+            np.testing.assert_array_equal(v.channel_masks[k], m[0])

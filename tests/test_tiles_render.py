@@ -17,6 +17,7 @@ from qg_dist.sortlast.composite import (
 from qg_dist.sortlast.footprint import (
     footprint_fast, index_footprint, index_footprints, splat_footprint, tile_index_footprint,
 )
+from qg_dist.sortlast.rects import rect_mask
 from qg_dist.sortlast.render import crop_camera, render_store, render_tile, render_tiled
 from qg_dist.store.tile import clip_box, clip_boxes
 
@@ -92,13 +93,7 @@ def test_footprints_cover_every_pixel_a_tile_touches(seed, inside, big):
     # the numba footprint (what render_tile uses) is the reference's rect, to the pixel
     assert footprint_fast(scene.positions, np.exp(scene.scales.astype(np.float64).max(axis=1)), cam) == ref
     for rect in (ref, index_footprint(lo, hi, smax, cam)):
-        if rect is None:
-            assert not touched.any()
-            continue
-        x0, y0, x1, y1 = rect
-        outside = np.ones_like(touched)
-        outside[y0:y1, x0:x1] = False
-        assert not (touched & outside).any()
+        assert not (touched & ~rect_mask(rect, cam.width, cam.height)).any()
 
 
 def test_tile_behind_the_camera_or_off_screen_is_skipped():

@@ -24,7 +24,8 @@ from qg_dist.distributed.memory import PeakSampler, peak_rss_bytes
 from qg_dist.render.channels import ChannelSpec, coverage_masks
 from qg_dist.render.types import RenderResult
 from qg_dist.sortlast.composite import FrontToBack, TilePartial
-from qg_dist.sortlast.render import render_tile
+from qg_dist.sortlast.drawn_blocks import BlockRecorder
+from qg_dist.sortlast.render import render_tile, window_tile
 from qg_dist.sources.store import tile_channel_rows
 from qg_dist.store.reader import open_store
 from qg_dist.util.lru import LRU
@@ -64,18 +65,24 @@ class TileWorker:
             raise ValueError(f"tile {t} is not owned by this actor")
         return self._cache.get(t, lambda: self._load(t))
 
-    def render(self, t: int, cams: list[Camera], spec: ChannelSpec | None = None):
+    def render(self, t: int, cams: list[Camera], spec: ChannelSpec | None = None, cull: bool = False):
         """Partials (TilePartial | None) of tile ``t`` for each camera of ``cams``: one load, every view.
         Returned as separate objects (the caller asks for ``num_returns=len(cams)``); with ``spec``, its
-        channels blended in the same pass."""
+        channels blended in the same pass; ``cull``: the cameras are small windows (``window_tile``)."""
         with PeakSampler() as mem:
             tile = self._tile(int(t))
             crash_once_if_asked(int(t))
-            feats = None if spec is None else tile_channel_rows(self.store, tile, spec, self._labels)
             out = []
             t0 = time.perf_counter()
+            feats = None
             for cam in cams:
-                out.append(render_tile(tile, cam, backend=self.backend, device=self.device, features=feats))
+                draw = window_tile(tile, cam) if cull else tile
+                if draw is None:
+                    out.append(None)
+                    continue
+                if spec is not None and (feats is None or draw is not tile):
+                    feats = tile_channel_rows(self.store, draw, spec, self._labels)
+                out.append(render_tile(draw, cam, backend=self.backend, device=self.device, features=feats))
                 self.n_renders += 1
             self.render_s += time.perf_counter() - t0
         self.peak_private = max(self.peak_private, mem.peak)
@@ -92,17 +99,20 @@ class TileWorker:
 
 def composite_view(height: int, width: int, refs: list, n_channels: int = 0, image: bool = True):
     """(rgb [H, W, 3] float32, max_id [H, W] int64, max_weight [H, W] float32) or None when not ``image``,
-    and the ``n_channels`` coverage masks bit-packed (np.packbits of [S, H, W] bool) or None, of the
-    partials ``refs`` (ObjectRefs of TilePartial | None, front to back), black background."""
+    the ``n_channels`` coverage masks bit-packed (np.packbits of [S, H, W] bool) or None, and where each
+    tile drew (DrawnBlocks, ``RenderedView.drawn``), of the partials ``refs`` (ObjectRefs of TilePartial |
+    None, front to back), black background."""
     import ray
 
     acc = FrontToBack(height, width)
+    drawn = BlockRecorder(height, width)
     for ref in refs:  # one partial in memory at a time
         tp: TilePartial | None = ray.get(ref)
         acc.add(tp)
+        drawn.add(tp)
         del tp
     r = RenderResult.from_partial(acc.result())
     packed = None
     if n_channels:
         packed = np.packbits(coverage_masks(r.feature, r.alpha, n_channels))
-    return ((r.rgb, r.max_id, r.max_weight) if image else None), packed
+    return ((r.rgb, r.max_id, r.max_weight) if image else None), packed, drawn.result()

@@ -12,9 +12,10 @@ Data flow for a batch of views (``render_views``)::
 
 A spec of more channels than one pass carries goes through further channel-only passes on the actors;
 ``render_masks`` is such a pass for views already rendered (a warm query on cached views): the driver never
-renders a tile itself. ``reduce`` runs one reducer task per query (qg_dist/distributed/reducer.py) for
-batches of at least ``ray.reduce_min_queries`` queries, else in the driver (a task of a new job waits for a
-worker to start, seconds a single warm query should not pay).
+renders a tile itself, and a channel-only pass draws only the window of each view its instances can reach
+(qg_dist.sources.label_window: the tiles outside it are never read). ``reduce`` runs one reducer task per
+query (qg_dist/distributed/reducer.py) for batches of at least ``ray.reduce_min_queries`` queries, else in
+the driver (a task of a new job waits for a worker to start, seconds a single warm query should not pay).
 
 Scheduling: tiles go to actors in contiguous kd-order runs (neighbouring tiles share an actor); the driver
 keeps at most ``max_in_flight`` render calls and compositor tasks pending (``ray.wait``), and views are
@@ -43,6 +44,7 @@ from qg_dist.distributed.faults import actor_env
 from qg_dist.distributed.reducer import reduce_on_ray
 from qg_dist.errors import QGInputError
 from qg_dist.executors.base import query_candidates
+from qg_dist.sources.label_window import is_small, paste_masks, spec_window, tiles_in_window, window_camera
 from qg_dist.query.pipeline import reduce_query
 from qg_dist.query.views import RenderedView
 from qg_dist.render.channels import CHANNELS_PER_PASS, ChannelSpec
@@ -98,6 +100,7 @@ class RayExecutor:
         self.final_info: list[dict] = []
         self.declared_memory = 0
         self.reducer_peak: dict = {}
+        self.mask_pixels = self.mask_frame_pixels = 0  # pixels channels-only passes drew / would have drawn
 
     def _connect(self):
         """Ray, initialised on first use (a warm job whose views are all cached and reduced in the driver
@@ -191,6 +194,8 @@ class RayExecutor:
              "peak_private_mib": round(i["peak_private_bytes"] / MIB, 1),  # what the budget bounds
              "peak_rss_mib": round(i["peak_rss_bytes"] / MIB, 1)}  # + object-store pages it touched
             for i in self.final_info]}
+        if self.mask_frame_pixels:
+            out.update(mask_pixels_drawn=self.mask_pixels, mask_pixels_of_frames=self.mask_frame_pixels)
         if self.declared_memory:
             out["actor_memory_declared_mib"] = round(self.declared_memory / MIB, 1)
         if self.reducer_peak:
@@ -211,41 +216,73 @@ class RayExecutor:
         for s in range(0, len(indices), self.view_batch):
             batch = indices[s:s + self.view_batch]
             first = self._render_batch(cams, batch, chunks[0] if chunks else None, image=True)
-            rest = [self._render_batch(cams, batch, c, image=False) for c in chunks[1:]]
+            rest = [self._window_batch(cams, batch, c) for c in chunks[1:]]
             for k, i in enumerate(batch):
-                (rgb, max_id, max_weight), masks = first[k]
+                (rgb, max_id, max_weight), masks, drawn = first[k]
                 if masks is not None and rest:
-                    masks = np.concatenate([masks] + [r[k][1] for r in rest])
-                out.append(RenderedView(i, cams[i], rgb, max_id, max_weight, masks))
+                    masks = np.concatenate([masks] + [r[k] for r in rest])
+                out.append(RenderedView(i, cams[i], rgb, max_id, max_weight, masks, drawn=drawn))
         return out
 
-    def render_masks(self, cams: list[Camera], indices: list[int], channels: ChannelSpec) -> list[np.ndarray]:
-        """Only the coverage masks of ``channels`` (channel-only passes on the actors)."""
+    def render_masks(self, cams: list[Camera], indices: list[int], channels: ChannelSpec, *,
+                     drawn: list | None = None) -> list[np.ndarray]:
+        """Only the coverage masks of ``channels`` (channel-only passes on the actors), each chunk drawn in
+        the window of each view its instances can reach (qg_dist.sources.label_window), a view they cannot
+        reach costing nothing. ``drawn``: per view, where its tiles drew (``RenderedView.drawn``, or None):
+        then only the tiles that drew inside the window are read, else those whose index footprint meets it."""
         indices = [int(i) for i in indices]
+        drawn_of = dict(zip(indices, drawn)) if drawn is not None else {}
         out: list[np.ndarray] = []
         for s in range(0, len(indices), self.view_batch):
             batch = indices[s:s + self.view_batch]
-            parts = [self._render_batch(cams, batch, c, image=False) for c in channels.chunks(CHANNELS_PER_PASS)]
-            out += [np.concatenate([p[k][1] for p in parts]) for k in range(len(batch))]
+            parts = [self._window_batch(cams, batch, c, drawn_of) for c in channels.chunks(CHANNELS_PER_PASS)]
+            out += [np.concatenate([p[k] for p in parts]) for k in range(len(batch))]
         return out
 
-    def _reach(self, batch: list[Camera]) -> dict[int, list[int]]:
-        """Per tile, the views of ``batch`` its index footprint reaches (tiles no view reaches are never read)."""
+    def _window_batch(self, cams: list[Camera], batch: list[int], spec: ChannelSpec,
+                      drawn_of: dict | None = None) -> list[np.ndarray]:
+        """[spec.n, H, W] masks per view of ``batch``, rendered through each view's window."""
+        drawn_of = drawn_of or {}
+        rects = [spec_window(self.source, spec, cams[i]) for i in batch]
+        drawn = [k for k, r in enumerate(rects) if r is not None]
+        wins = [window_camera(cams[batch[k]], rects[k]) for k in drawn]
+        only = [tiles_in_window(drawn_of.get(batch[k]), rects[k]) for k in drawn]
+        got = []
+        if wins:
+            self.actors(sum(cams[i].width * cams[i].height for i in batch), CHANNELS_PER_PASS)  # full-view budget
+            got = self._render_batch(wins, list(range(len(wins))), spec, image=False, only=only,
+                                     cull=all(is_small(cams[batch[k]], rects[k]) for k in drawn))
+        self.mask_frame_pixels += sum(cams[i].width * cams[i].height for i in batch)
+        self.mask_pixels += sum(c.width * c.height for c in wins)
+        masks = dict(zip(drawn, (m for _, m, _ in got)))
+        return [paste_masks(masks.get(k), rects[k], cams[i], spec.n) for k, i in enumerate(batch)]
+
+    def _reach(self, batch: list[Camera], only: list | None = None) -> dict[int, list[int]]:
+        """Per tile, the views of ``batch`` its index footprint reaches (tiles no view reaches are never read);
+        ``only[v]``: when not None, view v's tiles are at most those."""
         reach: dict[int, list[int]] = defaultdict(list)
         for v, cam in enumerate(batch):
-            for t in np.flatnonzero(tiles_reaching(self.store.index, self.store.clip_boxes, cam)):
+            hit = tiles_reaching(self.store.index, self.store.clip_boxes, cam)
+            if only is not None and only[v] is not None:
+                keep = np.zeros_like(hit)
+                keep[np.asarray(only[v], np.int64)] = True
+                hit &= keep
+            for t in np.flatnonzero(hit):
                 reach[int(t)].append(v)
         return reach
 
-    def _render_batch(self, cams: list[Camera], indices: list[int], spec: ChannelSpec | None, *, image: bool):
-        """Per view of the batch: ((rgb, max_id, max_weight) or None, masks [S, H, W] bool or None)."""
+    def _render_batch(self, cams: list[Camera], indices: list[int], spec: ChannelSpec | None, *, image: bool,
+                      only: list | None = None, cull: bool = False):
+        """Per view of the batch: ((rgb, max_id, max_weight) or None, masks [S, H, W] bool or None, where
+        each tile drew (DrawnBlocks)); ``only``: per view, the tiles it may read (None: any); ``cull``: the
+        cameras are small windows (the actors cut each tile to them, qg_dist.sortlast.cull)."""
         from qg_dist.distributed.actors import composite_view
 
         ray = _ray()
         batch = [cams[i] for i in indices]
         nch = 0 if spec is None else spec.n
         actors = self.actors(sum(c.width * c.height for c in batch), CHANNELS_PER_PASS if spec is not None else 0)
-        reach = self._reach(batch)
+        reach = self._reach(batch, only)
         cams_ref = {}  # one object per distinct set of views: cameras are sent once, by reference
         spec_ref = None if spec is None else ray.put(spec)
         part: dict[tuple[int, int], object] = {}  # (view, tile) -> ObjectRef of TilePartial | None
@@ -257,7 +294,7 @@ class RayExecutor:
             if key not in cams_ref:
                 cams_ref[key] = ray.put([batch[v] for v in views])
             a = actors[int(self.owner[t])]
-            refs = a.render.options(num_returns=len(views)).remote(t, cams_ref[key], spec_ref)  # ... views inside
+            refs = a.render.options(num_returns=len(views)).remote(t, cams_ref[key], spec_ref, cull)  # ... views inside
             refs = [refs] if len(views) == 1 else list(refs)
             for v, r in zip(views, refs):
                 part[(v, t)] = r
@@ -285,12 +322,12 @@ class RayExecutor:
             self.stats[k] = self.stats.get(k, 0) + n
         out = []
         for v, cam in enumerate(batch):
-            img, packed = results[v]
+            img, packed, drawn = results[v]
             masks = None
             if packed is not None:
                 masks = np.unpackbits(packed, count=nch * cam.height * cam.width).reshape(
                     nch, cam.height, cam.width).astype(bool)
-            out.append((img, masks))
+            out.append((img, masks, drawn))
         return out
 
     # -- reducing ----------------------------------------------------------------------------------------

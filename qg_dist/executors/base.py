@@ -36,8 +36,12 @@ class Executor(Protocol):
         """The views of ``cams[i]`` for i in ``indices``; with ``channels``, each view's ``channel_masks``
         [channels.n, H, W] (the coverage masks of the blended channels)."""
 
-    def render_masks(self, cams: list[Camera], indices: list[int], channels: ChannelSpec) -> list[np.ndarray]:
-        """Only the channels' coverage masks, [channels.n, H, W] bool per view (views already rendered)."""
+    def render_masks(self, cams: list[Camera], indices: list[int], channels: ChannelSpec, *,
+                     drawn: list | None = None) -> list[np.ndarray]:
+        """Only the channels' coverage masks, [channels.n, H, W] bool per view (views already rendered),
+        drawn in the window the channels' instances can reach; ``drawn``: per view, where its tiles drew
+        (``RenderedView.drawn``; None where not recorded), so that only the tiles drawing inside the
+        window are read."""
 
     def reduce(self, texts: list[str], cands: dict[tuple[str, int], ViewCandidates], totals: dict[int, ViewTotals],
                cfg: QueryConfig, *, multi: bool = False,

@@ -19,6 +19,9 @@ class RenderedView:
     # [S, H, W] bool: the coverage masks of channels carried by the render pass (qg_dist.render.channels),
     # handed to the segmenter that asked for them and then dropped
     channel_masks: np.ndarray | None = None
+    # where each tile drew (qg_dist.sortlast.drawn_blocks.DrawnBlocks; a tile store's render, else None):
+    # a later label window reads only the tiles that drew inside it
+    drawn: object | None = None
     _pixel_ids: tuple | None = field(default=None, repr=False, compare=False)
 
     @property

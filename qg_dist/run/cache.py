@@ -1,7 +1,8 @@
 """Persisted query views and per-(query, view) candidates: a killed job resumes, a later query starts warm.
 
     cache = RunCache("OUT/.qg-cache", source.identity(), backend="cpu")
-    cache.put_view(rendered)                 # views/<key>.npz: rgb, max_id, max_weight of one camera
+    cache.put_view(rendered)                 # views/<key>.npz: rgb, max_id, max_weight of one camera (and
+                                             # for a store, where each tile drew)
     cache.put_totals(camera, totals)         # views/<key>.totals.npz: Gaussians the view sees, pixels each wins
     cache.put_candidates(seg_key, text, camera, c)  # candidates/<key>.npz: one query's mask and votes in it
     cache.view(index, camera) / cache.candidates(seg_key, text, index, camera, totals) -> the object, or None
@@ -31,6 +32,7 @@ import numpy as np
 from qg_dist.cameras.model import Camera
 from qg_dist.query.candidates import ViewCandidates, ViewTotals
 from qg_dist.query.views import RenderedView
+from qg_dist.sortlast.drawn_blocks import DrawnBlocks
 from qg_dist.sources.identity import digest, file_identity
 from qg_dist.util.atomic import atomic_write_bytes
 from qg_dist.util.images import to_uint8
@@ -90,16 +92,18 @@ class RunCache:
         self.views_loaded += 1
         rgb = z["rgb"]
         rgb = rgb.astype(np.float32) / np.float32(255.0) if rgb.dtype == np.uint8 else rgb.astype(np.float32)
-        return RenderedView(index, cam, rgb, z["max_id"].astype(np.int64), z["max_weight"].astype(np.float32))
+        return RenderedView(index, cam, rgb, z["max_id"].astype(np.int64), z["max_weight"].astype(np.float32),
+                            drawn=DrawnBlocks.from_arrays(z))
 
     def put_view(self, v: RenderedView) -> None:
         """The image as 8-bit (what a segmenter or a preview takes anyway), the max-weight ids as int32 when
         they fit: 2.75 MB for a 512x512 view instead of 4.5, written in half the time."""
         ids = v.max_id
         small = ids.size == 0 or int(ids.max()) < np.iinfo(np.int32).max
+        extra = {} if v.drawn is None else v.drawn.to_arrays()
         atomic_write_bytes(self._view_path(v.camera), _npz_bytes(
             rgb=to_uint8(v.rgb), max_id=ids.astype(np.int32 if small else np.int64),
-            max_weight=v.max_weight.astype(np.float32)))
+            max_weight=v.max_weight.astype(np.float32), **extra))
         self.views_stored += 1
 
     # -- per-view totals and per-(query, view) candidates ----------------------------------------------

@@ -128,7 +128,9 @@ class QuerySession:
             if miss is not None:
                 by_spec.setdefault(miss, []).append(v)
         for miss, vs in by_spec.items():
-            for v, masks in zip(vs, self.executor.render_masks(self.cams, [v.index for v in vs], miss)):
+            got = self.executor.render_masks(self.cams, [v.index for v in vs], miss,
+                                             drawn=[v.drawn for v in vs])
+            for v, masks in zip(vs, got):
                 self.segmenter.accept(v.name, miss, masks)
 
     def warm(self, texts: list[str] | None = None, *, progress: bool = True, on_view=None) -> None:

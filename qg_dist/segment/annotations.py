@@ -23,6 +23,7 @@ from qg_dist.render.channels import CHANNELS_PER_PASS, LabelSets, coverage_masks
 from qg_dist.scene.labels import Instance
 from qg_dist.segment.base import SegResult, SegView, normalise_text
 from qg_dist.segment.degrade import Degradation
+from qg_dist.sources.label_window import paste_masks, spec_window, window_camera
 
 MaskRenderer = Callable[[Camera, LabelSets], np.ndarray]  # (camera, spec) -> [spec.n, H, W] bool
 
@@ -35,12 +36,16 @@ def match_instances(instances: Sequence[Instance], text: str) -> list[int]:
 
 def source_masks(source, *, backend: str = "cpu") -> MaskRenderer:
     """A ``MaskRenderer`` rendering label channels through a scene source (labelled), ``CHANNELS_PER_PASS``
-    channels per pass."""
+    channels per pass, each drawn only in the window its instances can reach."""
     def render_masks(cam: Camera, spec: LabelSets) -> np.ndarray:
         parts = []
         for chunk in spec.chunks(CHANNELS_PER_PASS):
-            r = source.render(cam, backend=backend, channels=chunk)
-            parts.append(coverage_masks(r.feature, r.alpha, chunk.n))
+            rect = spec_window(source, chunk, cam)  # only where the instances can be
+            masks = None
+            if rect is not None:
+                r = source.render(window_camera(cam, rect), backend=backend, channels=chunk)
+                masks = coverage_masks(r.feature, r.alpha, chunk.n)
+            parts.append(paste_masks(masks, rect, cam, chunk.n))
         return np.concatenate(parts)
 
     return render_masks

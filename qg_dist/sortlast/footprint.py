@@ -239,3 +239,16 @@ def footprint_fast(positions: np.ndarray, max_scale: np.ndarray, cam: Camera) ->
     u0, v0, u1, v1, hit = _footprint(np.ascontiguousarray(positions), np.ascontiguousarray(max_scale, np.float64),
                                      camv, 3.0 * jacobian_bound(cam), FOOTPRINT_MARGIN)
     return _rect(u0, v0, u1, v1, cam) if hit else None
+
+
+# -- a set of instances, from their bounds ----------------------------------------------------------------
+
+def labels_footprint(bounds, labels, cam: Camera) -> Rect | None:
+    """Conservative pixel rect of every Gaussian carrying one of ``labels`` (``index_footprint`` of each
+    instance's centre box and largest scale, qg_dist.scene.label_bounds.LabelBounds), or None when none of
+    them can reach the image: outside it, the instances draw nothing."""
+    lo, hi, s = bounds.select(labels)
+    out = None
+    for k in range(len(s)):
+        out = union_rect(out, index_footprint(lo[k], hi[k], s[k], cam))
+    return out

@@ -34,3 +34,14 @@ def clip_rect(x0: float, y0: float, x1: float, y1: float, width: int, height: in
     if ix0 >= ix1 or iy0 >= iy1:
         return None
     return (ix0, iy0, ix1, iy1)
+
+
+def rect_mask(rect: Rect | None, width: int, height: int):
+    """bool [height, width]: the pixels of ``rect`` (none for None)."""
+    import numpy as np
+
+    out = np.zeros((height, width), bool)
+    if rect is not None:
+        x0, y0, x1, y1 = rect
+        out[y0:y1, x0:x1] = True
+    return out

@@ -31,7 +31,9 @@ from qg_dist.render.api import render_partial
 from qg_dist.render.cpu import render_partial_cpu
 from qg_dist.render.types import RenderPartial
 from qg_dist.sortlast.composite import FrontToBack, TilePartial
+from qg_dist.sortlast.cull import cull_tile
 from qg_dist.sortlast.drawn import drawn_tile
+from qg_dist.sortlast.drawn_blocks import BlockRecorder
 from qg_dist.sortlast.footprint import index_footprints
 from qg_dist.sortlast.rects import Rect, intersect_rect
 from qg_dist.store.kdtree import KdTree
@@ -86,7 +88,8 @@ def render_tile(tile: Tile, cam: Camera, *, backend: str = "cpu", features: np.n
     shared ones clipped to the cell; the CPU rasterizer, whatever ``backend``) unless it has neither ghosts
     nor shared Gaussians; otherwise with ``render_partial``. ``features`` [n, F] per own row (ghost rows
     get zeros), or [n + g, F]: own rows then ghost rows (``tile.ghost_index`` order). What the tile draws
-    is prepared once per loaded tile (qg_dist.sortlast.drawn) and reused by every view."""
+    is prepared once per loaded tile (qg_dist.sortlast.drawn) and reused by every view (for a small window,
+    ``window_tile`` first: only the rows that reach it are prepared)."""
     d = drawn_tile(tile)
     fp = d.footprint(cam)
     if rect is not None:
@@ -104,6 +107,15 @@ def render_tile(tile: Tile, cam: Camera, *, backend: str = "cpu", features: np.n
     return TilePartial(tile.id, fp, p)
 
 
+def window_tile(tile: Tile, cam: Camera) -> Tile | None:
+    """What to draw of ``tile`` in a small window ``cam``: the tile itself when it is prepared already (its
+    memo serves every view), else only its rows that can reach the window (qg_dist.sortlast.cull; the same
+    pixels), None when none can."""
+    if tile.drawn is not None:
+        return tile
+    return cull_tile(tile, cam)[0]
+
+
 def tiles_reaching(index: TileIndex, boxes: tuple[np.ndarray, np.ndarray], cam: Camera) -> np.ndarray:
     """bool [T]: the tiles whose index footprint meets the view (the others are never read for it).
     ``boxes``: the tiles' clip boxes (``clip_boxes(tree)``, once per store)."""
@@ -113,15 +125,24 @@ def tiles_reaching(index: TileIndex, boxes: tuple[np.ndarray, np.ndarray], cam: 
 def render_tiled(tree: KdTree, index: TileIndex, load: Callable[[int], Tile], cam: Camera, *,
                  backend: str = "cpu", features: Callable[[Tile], np.ndarray] | None = None,
                  order: np.ndarray | None = None, stats: dict | None = None, device: str | None = None,
-                 boxes: tuple[np.ndarray, np.ndarray] | None = None) -> RenderPartial:
+                 boxes: tuple[np.ndarray, np.ndarray] | None = None, only: np.ndarray | None = None,
+                 cull: bool = False) -> RenderPartial:
     """Render a tiled scene one tile at a time (memory: one tile + one frame), folded front to back.
 
     ``load(tile_id) -> Tile`` (``TileStore.load_tile``, or a dict's ``__getitem__``); ``order`` overrides
-    the kd order (for tests); ``stats`` is filled with tiles rendered / skipped and pixels rendered;
-    ``boxes``: the tiles' clip boxes when the caller keeps them (else computed)."""
+    the kd order (for tests); ``stats`` is filled with tiles rendered / skipped, pixels rendered and
+    ``drawn`` (where each tile drew: qg_dist.sortlast.drawn_blocks.DrawnBlocks); ``boxes``: the tiles' clip
+    boxes when the caller keeps them (else computed); ``only``: tile ids, the only ones read (the others
+    are known to draw nothing in this view, e.g. from a recorded ``drawn``); ``cull``: ``cam`` is a small
+    window (``window_tile``)."""
     order = camera_order(tree, cam) if order is None else np.asarray(order)
     reach = tiles_reaching(index, boxes if boxes is not None else clip_boxes(tree), cam)
+    if only is not None:
+        keep = np.zeros_like(reach)
+        keep[np.asarray(only, np.int64)] = True
+        reach &= keep
     acc = FrontToBack(cam.height, cam.width)
+    drawn = BlockRecorder(cam.height, cam.width)
     n_index_skip = n_splat_skip = pixels = 0
     for t in order:
         t = int(t)
@@ -129,25 +150,29 @@ def render_tiled(tree: KdTree, index: TileIndex, load: Callable[[int], Tile], ca
             n_index_skip += 1
             continue
         tile = load(t)
-        tp = render_tile(tile, cam, backend=backend, features=None if features is None else features(tile),
-                         device=device)
+        if cull:
+            tile = window_tile(tile, cam)
+        tp = None if tile is None else render_tile(tile, cam, backend=backend, device=device,
+                                                   features=None if features is None else features(tile))
         if tp is None:
             n_splat_skip += 1
             continue
         pixels += (tp.rect[2] - tp.rect[0]) * (tp.rect[3] - tp.rect[1])
+        drawn.add(tp)
         acc.add(tp)
     if stats is not None:
         stats.update(tiles=len(order), rendered=len(order) - n_index_skip - n_splat_skip,
                      skipped_by_index=n_index_skip, skipped_by_splats=n_splat_skip, pixels_rendered=pixels,
-                     pixels_per_view=cam.width * cam.height)
+                     pixels_per_view=cam.width * cam.height, drawn=drawn.result())
     return acc.result()
 
 
 def render_store(store, cam: Camera, *, backend: str = "cpu",
                  features: Callable[[Tile], np.ndarray] | None = None, stats: dict | None = None,
-                 device: str | None = None, cache=None) -> RenderPartial:
+                 device: str | None = None, cache=None, only: np.ndarray | None = None,
+                 cull: bool = False) -> RenderPartial:
     """``render_tiled`` over a :class:`~qg_dist.store.reader.TileStore`, streaming its tiles (through
     ``cache``, a :class:`~qg_dist.sortlast.cache.TileCache`, when given)."""
     load = store.load_tile if cache is None else cache.load
     return render_tiled(store.tree, store.index, load, cam, backend=backend, features=features,
-                        stats=stats, device=device, boxes=store.clip_boxes)
+                        stats=stats, device=device, boxes=store.clip_boxes, only=only, cull=cull)

@@ -45,10 +45,12 @@ class SceneSource(Protocol):
 
     def render(self, cam: Camera, *, backend: str = "cpu", device: str | None = None,
                channels: ChannelSpec | None = None, background=(0.0, 0.0, 0.0),
-               stats: dict | None = None) -> RenderResult:
+               stats: dict | None = None, tiles: np.ndarray | None = None, cull: bool = False) -> RenderResult:
         """One view: image, max-weight map and, with ``channels``, the blended channels in ``feature``
         ([H, W, S]; zeros where nothing is drawn). ``stats`` is filled with what the render did when the
-        source has something to say (tiles read, culled)."""
+        source has something to say (tiles read, culled, where each tile drew). Hints a tiled source uses
+        and others ignore: ``tiles``, the only tiles that can draw here; ``cull``, a small window (prepare
+        only the rows that reach it)."""
 
     def subset(self, ids: np.ndarray) -> GaussianScene:
         """The Gaussians ``ids`` (input vertex ids, any order) as a scene, rows in the order of ids."""
@@ -61,6 +63,10 @@ class SceneSource(Protocol):
     @property
     def labels(self) -> np.ndarray | None:
         """[N] int32 instance labels when held in memory (None for a store: they stay in its tiles)."""
+
+    def label_bounds(self):
+        """Per instance label, its Gaussians' centre box and largest scale (qg_dist.scene.label_bounds), or
+        None without labels: where a label render can draw at all (qg_dist.sources.label_window)."""
 
     def ground_truth(self, label_sets: Sequence[Sequence[int]]) -> list[np.ndarray]:
         """Per set of instance labels, the sorted ids of the Gaussians carrying one of them."""

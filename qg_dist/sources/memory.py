@@ -20,6 +20,7 @@ from qg_dist.render.api import gaussian_weight_sums, render
 from qg_dist.render.channels import ChannelSpec
 from qg_dist.render.cpu import prepare
 from qg_dist.render.types import RenderResult
+from qg_dist.scene.label_bounds import LabelBounds
 from qg_dist.scene.labels import read_labels
 from qg_dist.scene.model import GaussianScene
 from qg_dist.sources.identity import digest, file_identity
@@ -37,6 +38,7 @@ class MemorySource:
         self._positions = ArrayPositions(scene.positions)
         self._prepared = None
         self._dense: tuple[ChannelSpec, np.ndarray] | None = None
+        self._bounds: LabelBounds | None = None
 
     def __len__(self) -> int:
         return len(self.scene)
@@ -63,7 +65,7 @@ class MemorySource:
 
     def render(self, cam: Camera, *, backend: str = "cpu", device: str | None = None,
                channels: ChannelSpec | None = None, background=(0.0, 0.0, 0.0),
-               stats: dict | None = None) -> RenderResult:
+               stats: dict | None = None, tiles=None, cull: bool = False) -> RenderResult:
         feats = None if channels is None else self.channel_rows(channels)
         return render(self._drawable(backend), cam, backend=backend, features=feats, background=background,
                       device=device)
@@ -81,12 +83,20 @@ class MemorySource:
             labels_path = str(beside)
         self._labels = read_labels(labels_path, len(self.scene))
         self.labels_path = str(labels_path)
-        self._dense = None
+        self._dense = self._bounds = None
         return self
 
     @property
     def labels(self) -> np.ndarray | None:
         return self._labels
+
+    def label_bounds(self) -> LabelBounds | None:
+        """Each instance's centre box and largest scale (None without labels), made once."""
+        if self._labels is None:
+            return None
+        if self._bounds is None:
+            self._bounds = LabelBounds.of_rows(self._labels, self.scene.positions, self.scene.scales)
+        return self._bounds
 
     def ground_truth(self, label_sets: Sequence[Sequence[int]]) -> list[np.ndarray]:
         if self._labels is None:

@@ -23,7 +23,9 @@ from qg_dist.scene.model import GaussianScene
 from qg_dist.sortlast.cache import TileCache, shared_lru
 from qg_dist.sortlast.render import render_store
 from qg_dist.sources.identity import digest
+from qg_dist.scene.label_bounds import LabelBounds
 from qg_dist.store.gather import gather_labels, gather_scene, ids_with_labels
+from qg_dist.store.label_bounds import store_label_bounds
 from qg_dist.store.positions import StorePositions
 from qg_dist.store.reader import TileStore, open_store
 from qg_dist.store.tile import Tile
@@ -49,7 +51,7 @@ def tile_draw_labels(store: TileStore, tile: Tile, lru: LRU | None) -> np.ndarra
     def ghosts():
         return gather_labels(store, tile.ghost_index, lru)
 
-    g = ghosts() if lru is None else lru.get(("ghost_labels", tile.id), ghosts)
+    g = ghosts() if lru is None or tile.part else lru.get(("ghost_labels", tile.id), ghosts)
     return np.concatenate([tile.labels, g])
 
 
@@ -69,6 +71,7 @@ class StoreSource:
         self._positions = StorePositions(store, lru=self.lru)
         self.tiles_rendered = self.tile_renders = 0
         self.labels_path: str | None = None  # the labels are in the store (its identity covers them)
+        self._bounds: LabelBounds | None = None
 
     @classmethod
     def open(cls, url: str, *, cache_bytes: int = DEFAULT_CACHE_BYTES, storage_options: dict | None = None):
@@ -91,13 +94,15 @@ class StoreSource:
 
     def render(self, cam: Camera, *, backend: str = "cpu", device: str | None = None,
                channels: ChannelSpec | None = None, background=(0.0, 0.0, 0.0),
-               stats: dict | None = None) -> RenderResult:
+               stats: dict | None = None, tiles: np.ndarray | None = None, cull: bool = False) -> RenderResult:
+        """``SceneSource.render``; ``stats`` gets ``drawn`` (where each tile drew, DrawnBlocks) among the
+        render's counts."""
         if channels is not None and channels.needs_labels and not self.store.has_labels:
             raise QGInputError(self.location, "the store has no labels (import it with qg tile --labels L.npy)")
         feats = None if channels is None else (lambda tile: tile_channel_rows(self.store, tile, channels, self.lru))
         st: dict = {}
         part = render_store(self.store, cam, backend=backend, features=feats, stats=st, device=device,
-                            cache=self.tiles)
+                            cache=self.tiles, only=tiles, cull=cull)
         self.tile_renders += st["rendered"]
         self.tiles_rendered += st["tiles"]
         if stats is not None:
@@ -121,6 +126,16 @@ class StoreSource:
     @property
     def labels(self) -> None:
         return None
+
+    def label_bounds(self) -> LabelBounds | None:
+        """Each instance's centre box and largest scale (None for a store without labels): from the index
+        (``qg tile --labels`` writes them), else one pass over the tiles' labels, centres and scales; made
+        once per source."""
+        if not self.store.has_labels:
+            return None
+        if self._bounds is None:  # written by the import, else one pass over the tiles
+            self._bounds = self.store.instance_bounds() or store_label_bounds(self.store)
+        return self._bounds
 
     def ground_truth(self, label_sets: Sequence[Sequence[int]]) -> list[np.ndarray]:
         return ids_with_labels(self.store, list(label_sets), self.lru)

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from qg_dist.scene.label_bounds import LabelBounds
 from qg_dist.scene.model import GaussianScene
 from qg_dist.store import schema
 from qg_dist.store.kdtree import KdTree, build_kdtree
@@ -184,6 +185,7 @@ class _PartPass:
         self.index_seq = 0
         n_chunks = -(-int(job.n_gaussians) // schema.INDEX_CHUNK_ROWS)
         self.hist = np.zeros(n_chunks, np.int64)  # own rows per chunk of index/owner
+        self.instances = LabelBounds.empty()  # each instance's centre box and largest scale (labelled scenes)
 
     def block(self, rows: Rows) -> None:
         key = rows.key
@@ -219,6 +221,9 @@ class _PartPass:
         self.index_seq += 1
         self.hist += np.bincount(src // schema.INDEX_CHUNK_ROWS, minlength=len(self.hist))
         cols = _tile_columns(srows, shared[order].astype(np.uint8), self.job.plan)
+        if "labels" in cols:
+            self.instances = LabelBounds.merge(
+                [self.instances, LabelBounds.of_rows(cols["labels"], cols["positions"], cols["scales"])])
         for j, t in enumerate(tiles):
             s, e = int(starts[j]), int(starts[j + 1])
             self.writer.add((self.off + int(t), 0), {name: v[s:e] for name, v in cols.items()})
@@ -247,7 +252,8 @@ class _PartPass:
         s = self.stats
         return {"centre_lo": s.centre_lo, "centre_hi": s.centre_hi, "bounds_lo": s.bounds_lo, "bounds_hi": s.bounds_hi,
                 "max_scale": s.max_scale, "ghost_count": s.ghost_count, "draw_lo": s.draw_lo, "draw_hi": s.draw_hi,
-                "draw_max_scale": s.draw_max_scale, "hist": self.hist}
+                "draw_max_scale": s.draw_max_scale, "hist": self.hist,
+                **{f"instance_{k}": v for k, v in self.instances.to_arrays().items()}}
 
 
 def write_part(job: WriteJob) -> dict[str, np.ndarray]:

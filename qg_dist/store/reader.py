@@ -79,6 +79,16 @@ class TileStore:
     def has_labels(self) -> bool:
         return bool(self.attrs.get("has_labels"))
 
+    def instance_bounds(self):
+        """Each instance's centre box and largest scale (LabelBounds) as the import wrote them in the index,
+        or None (no labels, or a store written before they were)."""
+        from qg_dist.scene.label_bounds import LabelBounds
+
+        if not self.has_labels or "instance_label" not in self._root["index"]:
+            return None
+        ig = self._root["index"]
+        return LabelBounds.from_arrays({f: ig[name][...] for name, f in schema.INSTANCE_ARRAYS.items()})
+
     def tile_url(self, tile_id: int) -> str:
         return f"{self.url}/{schema.tile_group(tile_id)}"
 
@@ -98,19 +108,22 @@ class TileStore:
             raise QGInputError(where, f"tile {t} is missing from the store") from None
         if g.attrs.get("complete") is not True:
             raise QGInputError(where, f"tile {t} is incomplete (re-run qg tile to finish the import)")
-        n = int(self.index.count[t])
+        n, n_ghosts = int(self.index.count[t]), int(self.index.ghost_count[t])
         names = list(schema.TILE_COLUMNS) + [c for c in ("labels", "normals") if self._has_column(c)]
         names += [f"extra/{e}" for e in self.attrs.get("extra", [])]
-        cols = {name: self._read(g, name, t, where, n, verify) for name in names}
+        rows = {name: n for name in names}
+        if ghosts:
+            rows["shared"] = n
+            rows.update({f"ghosts/{name}": n_ghosts for name in schema.GHOST_COLUMNS})
+        cols = self._read_all(g, rows, t, where, verify)
         src = cols["source_index"]
         if verify and n and (src.min() < 0 or np.any(np.diff(src) <= 0) or src.max() >= self.n_gaussians):
             raise QGInputError(where, f"tile {t}: source_index is damaged (not increasing ids in [0, N))")
         scene = self._scene_of(cols.__getitem__)
         tile = Tile(t, scene, src.astype(np.int64, copy=False), cols.get("labels"))
         if ghosts:
-            shared = self._read(g, "shared", t, where, int(self.index.count[t]), verify)
-            gc = {name: self._read(g, f"ghosts/{name}", t, where, int(self.index.ghost_count[t]), verify)
-                  for name in schema.GHOST_COLUMNS}
+            shared = cols["shared"]
+            gc = {name: cols[f"ghosts/{name}"] for name in schema.GHOST_COLUMNS}
             if verify and np.any(shared > 1):
                 raise QGInputError(where, f"tile {t}: array shared is damaged")
             tile.shared = shared.astype(bool)
@@ -145,7 +158,7 @@ class TileStore:
             extra={e: col(f"extra/{e}") for e in self.attrs.get("extra", [])},
         )
 
-    def _read(self, g, name: str, t: int, where: str, n: int, verify: bool) -> np.ndarray:
+    def _open(self, g, name: str, t: int, where: str, n: int, verify: bool):
         try:
             arr = g[name]
         except KeyError:
@@ -155,11 +168,38 @@ class TileStore:
         if verify and arr.nchunks_initialized != arr.nchunks:
             raise QGInputError(where, f"tile {t}: array {name} has {arr.nchunks_initialized} of its {arr.nchunks} "
                                       "chunks (the store is damaged: re-run qg tile --overwrite)")
-        try:
-            return arr[...]
-        except Exception as exc:  # checksum mismatch, truncated or undecodable chunk
-            raise QGInputError(where, f"tile {t}: array {name} cannot be read ({type(exc).__name__}: {exc}); "
-                                      "the store is damaged: re-run qg tile --overwrite") from None
+        return arr
+
+    def _read_all(self, g, rows: dict[str, int], t: int, where: str, verify: bool) -> dict[str, np.ndarray]:
+        """The arrays ``rows`` (name -> expected rows) of a tile group, read concurrently: zarr decodes their
+        chunks in its thread pool (~1.5x faster than one array after another on 2 cores)."""
+        import asyncio
+
+        from zarr.core.sync import sync
+
+        arrs = {name: self._open(g, name, t, where, n, verify) for name, n in rows.items()}
+
+        async def read():
+            return await asyncio.gather(*[a._async_array.getitem(...) for a in arrs.values()],
+                                        return_exceptions=True)
+
+        def one(a):
+            try:
+                return a[...]
+            except Exception as exc:
+                return exc
+
+        if all(hasattr(a, "_async_array") for a in arrs.values()):
+            got = sync(read())
+        else:  # a zarr without the async arrays: one after another
+            got = [one(a) for a in arrs.values()]
+        out = {}
+        for name, v in zip(arrs, got):
+            if isinstance(v, BaseException):  # checksum mismatch, truncated or undecodable chunk
+                raise QGInputError(where, f"tile {t}: array {name} cannot be read ({type(v).__name__}: {v}); "
+                                          "the store is damaged: re-run qg tile --overwrite")
+            out[name] = np.asarray(v)
+        return out
 
     def _has_column(self, name: str) -> bool:
         return bool(self.attrs.get("has_labels" if name == "labels" else "has_normals"))

@@ -85,6 +85,18 @@ TILE_INDEX_ARRAYS = (
     "tile_bounds_lo", "tile_bounds_hi", "tile_max_scale", "tile_ghost_count", "tile_draw_lo", "tile_draw_hi",
     "tile_draw_max_scale",
 )
+# optional (labelled stores written since 2026-12-17): per instance label, the box of its centres and its
+# largest linear scale (qg_dist.scene.label_bounds); a store without them computes them from its tiles
+INSTANCE_ARRAYS = {"instance_label": "labels", "instance_centre_lo": "lo", "instance_centre_hi": "hi",
+                   "instance_max_scale": "max_scale"}
+
+
+def instance_arrays(bounds) -> dict:
+    """The index arrays of a LabelBounds."""
+    a = bounds.to_arrays()
+    return {name: a[field] for name, field in INSTANCE_ARRAYS.items()}
+
+
 GHOST_COLUMNS = ("positions", "scales", "quats", "opacity", "sh", "source_index")  # tiles/<id>/ghosts/
 
 

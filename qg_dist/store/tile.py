@@ -33,6 +33,8 @@ class Tile:
     clip_hi: np.ndarray | None = None  # [3] float64
     # what rendering prepares once per loaded tile and every view reuses (qg_dist.sortlast.drawn.DrawnTile)
     drawn: object = field(default=None, repr=False, compare=False)
+    # a subset of the tile's rows (qg_dist.sortlast.cull): what is memoised per tile id does not apply
+    part: bool = False
 
     def __len__(self) -> int:
         return len(self.scene)

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from qg_dist.errors import QGInputError
+from qg_dist.scene.label_bounds import LabelBounds
 from qg_dist.scene.model import GaussianScene
 from qg_dist.store import schema
 from qg_dist.store.executors import ImportExecutor, LocalTasks
@@ -369,11 +370,28 @@ def _tile_index(tree: KdTree, plan: PartPlan, results: dict[int, dict]) -> TileI
     return TileIndex(tree.count[nodes], nodes, tree.cell_lo[nodes], tree.cell_hi[nodes], **cat)
 
 
-def _finish(imp: _Import, root, attrs: dict, index: TileIndex, final: Location) -> None:
-    """Tile index, spill removed, ``complete``, consolidated metadata, rename into place."""
+def _instances(plan: PartPlan, results: dict[int, dict]) -> LabelBounds | None:
+    """The instances' bounds merged over the parts (None when a part resumed from an older import lacks
+    them: readers then compute them from the tiles)."""
+    parts = []
+    for p in plan.leaves():
+        r = results[p]
+        if "instance_labels" not in r:
+            return None
+        parts.append(LabelBounds.from_arrays({k: r[f"instance_{k}"] for k in ("labels", "lo", "hi", "max_scale")}))
+    return LabelBounds.merge(parts)
+
+
+def _finish(imp: _Import, root, attrs: dict, index: TileIndex, final: Location,
+            instances: LabelBounds | None = None) -> None:
+    """Tile index (and the instances' bounds of a labelled scene), spill removed, ``complete``, consolidated
+    metadata, rename into place."""
     ig = root.require_group("index")
     for name, arr in index.to_arrays().items():
         _write_small(ig, name, arr)
+    if instances is not None:
+        for name, arr in schema.instance_arrays(instances).items():
+            _write_small(ig, name, arr)
     imp.spill.remove()
     _set_stage(root, attrs, complete=True, stage="complete")
     _consolidate(imp.partial)
@@ -453,7 +471,8 @@ def import_scene(
     n = int(attrs["n_gaussians"])
     _write_owner_rows(imp, root, n, plan, results)
     clock.lap("index")
-    _finish(imp, root, attrs, _tile_index(tree, plan, results), final)
+    _finish(imp, root, attrs, _tile_index(tree, plan, results), final,
+            _instances(plan, results) if attrs["has_labels"] else None)
     clock.lap("finish")
     return ImportResult(final.url, n, tree.n_tiles, k, "resumed" if kept else "written", kept,
                         time.perf_counter() - t0, len(plan.leaves()), clock.seconds)
