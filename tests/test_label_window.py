@@ -211,3 +211,23 @@ def test_a_culled_tile_draws_the_window_as_the_whole_tile_does(city):
                 np.testing.assert_array_equal(frame(whole, attr, fill), frame(part, attr, fill))
             compared += 1
     assert compared > 5
+
+
+def test_ghost_labels_are_stored_and_equal_the_owners_labels(city):
+    from qg_dist.sources.store import tile_draw_labels
+    from qg_dist.store.gather import gather_labels
+
+    _, st, _ = city
+    store = st.store
+    assert store.attrs.get("ghost_labels") is True
+    checked = 0
+    for t in range(store.n_tiles):
+        tile = store.load_tile(t)
+        if len(tile.ghost_index) == 0:
+            continue
+        np.testing.assert_array_equal(tile.ghost_labels, gather_labels(store, tile.ghost_index))
+        looked_up = tile_draw_labels(store, tile, None)
+        tile.ghost_labels = None  # a store written before: the lookup through the owners gives the same
+        np.testing.assert_array_equal(tile_draw_labels(store, tile, None), looked_up)
+        checked += 1
+    assert checked >= 3

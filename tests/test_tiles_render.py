@@ -307,6 +307,31 @@ def test_ghosts_reach_every_cell_a_splat_can_touch():
     assert set(np.flatnonzero(straddles_wall(tree, scene, owner)).tolist()) <= set(shared.tolist())
 
 
+def test_drawn_rows_merge_equals_the_concatenate_and_sort_reference():
+    from qg_dist.sortlast.drawn import _make, make_reference
+
+    rng = np.random.default_rng(12)
+    scene = random_scene(rng, 1500, log_scale=(-3.5, -2.0))
+    _, _, tiles = split_scene(scene, 120)
+    merged = 0
+    for t in tiles:
+        a, b = _make(t), make_reference(t)
+        for name in ("positions", "scales", "quats", "opacity", "sh"):
+            np.testing.assert_array_equal(getattr(a.scene, name), getattr(b.scene, name))
+        for x, y in ((a.ids, b.ids), (a.clip, b.clip), (a.max_scale, b.max_scale)):
+            np.testing.assert_array_equal(x, y)
+        assert (a.order is None) == (b.order is None)
+        if a.order is not None:
+            np.testing.assert_array_equal(a.order, b.order)
+            merged += len(t.ghosts) > 0
+        assert (a.reach is None) == (b.reach is None) and (a.split is None) == (b.split is None)
+        for x, y in zip(a.reach or (), b.reach or ()):
+            np.testing.assert_array_equal(x, y)
+        for x, y in zip(a.split or (), b.split or ()):
+            np.testing.assert_array_equal(x, y)
+    assert merged >= 3
+
+
 def test_render_store_streams_tiles_and_culls(tmp_path):
     from qg_dist.store.reader import open_store
     from qg_dist.store.writer import import_scene

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from qg_dist.query.mean_distance import VoxelSummary
+from qg_dist.util.sorted_sets import in_sorted
 
 
 @dataclass
@@ -57,12 +58,13 @@ def fuse_views(views: list[tuple[np.ndarray, np.ndarray]], *, eta: float = 1.5, 
                 keep = np.zeros(len(ids), bool)
                 keep[np.argsort(d, kind="stable")[:min_keep]] = True
         res.kept_per_view.append(int(keep.sum()))
-        new = keep & ~np.isin(ids, seen, assume_unique=True)
+        new = keep & ~in_sorted(ids, seen)
         if new.any():
             f_ids.append(ids[new])
             f_pos.append(pos[new])
             summary.add(pos[new])
-            seen = np.union1d(seen, ids[new])
+            # disjoint sorted runs: the stable sort merges them in linear time (= np.union1d)
+            seen = np.sort(np.concatenate([seen, np.sort(ids[new])]), kind="stable")
     if f_ids:
         ids = np.concatenate(f_ids)
         order = np.argsort(ids)

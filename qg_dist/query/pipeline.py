@@ -22,6 +22,7 @@ from qg_dist.query.candidates import ViewCandidates
 from qg_dist.query.fusion import fuse_views
 from qg_dist.query.lift import Votes, merge_votes
 from qg_dist.query.positions import as_positions
+from qg_dist.util.sorted_sets import in_sorted
 
 
 @dataclass
@@ -140,7 +141,7 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
     elif cfg.cluster == "multi-stage":
         hits = None
         if cfg.phase1_select == "views":
-            hits = [np.searchsorted(fused, p[np.isin(p, fused)]) for p in lifted]
+            hits = [np.searchsorted(fused, p[in_sorted(p, fused)]) for p in lifted]  # both sorted, unique
         groups = [multi_stage(pts, ClusterParams.of(cfg), view_hits=hits)[0]]
     elif cfg.cluster == "hdbscan":
         groups = [single_hdbscan(pts, min_cluster_size=cfg.hdbscan_min_cluster_size)]

@@ -78,6 +78,7 @@ def cull_tile(tile: Tile, cam: Camera) -> tuple[Tile | None, np.ndarray]:
                None if tile.labels is None else tile.labels[own],
                ghosts=None if g is None else g.subset(gh),
                ghost_index=None if tile.ghost_index is None else tile.ghost_index[gh],
+               ghost_labels=None if tile.ghost_labels is None else tile.ghost_labels[gh],
                shared=None if tile.shared is None else tile.shared[own], clip_lo=tile.clip_lo, clip_hi=tile.clip_hi,
                part=True)
     return sub, np.concatenate([own, len(tile) + gh])

@@ -43,11 +43,16 @@ def tile_draw_ids(tile: Tile) -> np.ndarray:
 
 def tile_draw_labels(store: TileStore, tile: Tile, lru: LRU | None) -> np.ndarray | None:
     """[n_own + n_ghosts] int32: labels of the rows a tile draws (own, then ghosts); the ghosts' labels are
-    looked up from their owners once per tile (kept in ``lru``). None for a store without labels."""
+    stored with the ghosts (stores written since 2026-12-17), else looked up from their owners once per tile
+    (kept in ``lru``: at 10^8 that lookup reads hundreds of index chunks per tile). None for a store without
+    labels."""
     if tile.labels is None:
         return None
     if tile.ghost_index is None or len(tile.ghost_index) == 0:
         return tile.labels
+    if tile.ghost_labels is not None:  # kept with the ghosts by the import
+        return np.concatenate([tile.labels, tile.ghost_labels])
+
     def ghosts():
         return gather_labels(store, tile.ghost_index, lru)
 

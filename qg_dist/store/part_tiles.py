@@ -151,10 +151,12 @@ def _tile_columns(rows: Rows, shared: np.ndarray, plan: dict) -> dict[str, np.nd
     return {name: np.ascontiguousarray(v) for name, v in cols.items()}
 
 
-def _ghost_columns(rows: Rows) -> dict[str, np.ndarray]:
+def _ghost_columns(rows: Rows, plan: dict) -> dict[str, np.ndarray]:
     k, b = rows.key, rows.body
     cols = {"positions": k["positions"], "scales": b["scales"], "quats": b["quats"], "opacity": b["opacity"],
             "sh": b["sh"], "source_index": k["source_index"]}
+    if plan.get("ghost_labels"):  # the ghosts' own labels: a label render never looks up their owners
+        cols["labels"] = b["labels"]
     return {name: np.ascontiguousarray(v) for name, v in cols.items()}
 
 
@@ -235,7 +237,7 @@ class _PartPass:
         g_rows, g_tiles = g_rows[g_order], g_tiles[g_order]
         grows = rows.take(g_rows)
         self.stats.add_ghosts(g_tiles, grows.key["positions"], grows.body["scales"])
-        cols = _ghost_columns(grows)
+        cols = _ghost_columns(grows, self.job.plan)
         cuts = np.flatnonzero(np.diff(g_tiles)) + 1
         for s, e in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [len(g_tiles)]])):
             t = int(g_tiles[s])

@@ -115,6 +115,8 @@ class TileStore:
         if ghosts:
             rows["shared"] = n
             rows.update({f"ghosts/{name}": n_ghosts for name in schema.GHOST_COLUMNS})
+            if self.attrs.get("ghost_labels"):
+                rows["ghosts/labels"] = n_ghosts
         cols = self._read_all(g, rows, t, where, verify)
         src = cols["source_index"]
         if verify and n and (src.min() < 0 or np.any(np.diff(src) <= 0) or src.max() >= self.n_gaussians):
@@ -129,6 +131,7 @@ class TileStore:
             tile.shared = shared.astype(bool)
             tile.ghosts = GaussianScene(gc["positions"], gc["scales"], gc["quats"], gc["opacity"], gc["sh"])
             tile.ghost_index = gc["source_index"].astype(np.int64, copy=False)
+            tile.ghost_labels = cols.get("ghosts/labels")
             tile.clip_lo, tile.clip_hi = clip_box(self.tree, t)
         return tile
 
@@ -171,35 +174,13 @@ class TileStore:
         return arr
 
     def _read_all(self, g, rows: dict[str, int], t: int, where: str, verify: bool) -> dict[str, np.ndarray]:
-        """The arrays ``rows`` (name -> expected rows) of a tile group, read concurrently: zarr decodes their
-        chunks in its thread pool (~1.5x faster than one array after another on 2 cores)."""
-        import asyncio
-
-        from zarr.core.sync import sync
-
+        """The arrays ``rows`` (name -> expected rows) of a tile group, read concurrently."""
         arrs = {name: self._open(g, name, t, where, n, verify) for name, n in rows.items()}
-
-        async def read():
-            return await asyncio.gather(*[a._async_array.getitem(...) for a in arrs.values()],
-                                        return_exceptions=True)
-
-        def one(a):
-            try:
-                return a[...]
-            except Exception as exc:
-                return exc
-
-        if all(hasattr(a, "_async_array") for a in arrs.values()):
-            got = sync(read())
-        else:  # a zarr without the async arrays: one after another
-            got = [one(a) for a in arrs.values()]
-        out = {}
-        for name, v in zip(arrs, got):
+        got = _read_concurrently(arrs)
+        for name, v in got.items():
             if isinstance(v, BaseException):  # checksum mismatch, truncated or undecodable chunk
-                raise QGInputError(where, f"tile {t}: array {name} cannot be read ({type(v).__name__}: {v}); "
-                                          "the store is damaged: re-run qg tile --overwrite")
-            out[name] = np.asarray(v)
-        return out
+                raise _damaged(where, t, name, v)
+        return got
 
     def _has_column(self, name: str) -> bool:
         return bool(self.attrs.get("has_labels" if name == "labels" else "has_normals"))
@@ -258,6 +239,34 @@ class TileStore:
             arr = self._root[f"{schema.tile_group(int(t))}/positions"]
             out[sel] = np.asarray(arr.get_orthogonal_selection((rows[sel], slice(None))))
         return out
+
+
+def _damaged(where: str, t: int, name: str, exc: BaseException) -> QGInputError:
+    return QGInputError(where, f"tile {t}: array {name} cannot be read ({type(exc).__name__}: {exc}); the store "
+                               "is damaged: re-run qg tile --overwrite")
+
+
+def _read_concurrently(arrs: dict) -> dict:
+    """key -> the whole array ``arrs[key]`` (a zarr array), or the exception reading it raised: all read at
+    once, so that zarr decodes their chunks in its thread pool (~1.5x faster on 2 cores than one array after
+    another). A zarr without async arrays reads them one after another."""
+    import asyncio
+
+    from zarr.core.sync import sync
+
+    def one(a):
+        try:
+            return np.asarray(a[...])
+        except Exception as exc:
+            return exc
+
+    if not all(hasattr(a, "_async_array") for a in arrs.values()):
+        return {k: one(a) for k, a in arrs.items()}
+
+    async def read():
+        return await asyncio.gather(*[a._async_array.getitem(...) for a in arrs.values()], return_exceptions=True)
+
+    return {k: (v if isinstance(v, BaseException) else np.asarray(v)) for k, v in zip(arrs, sync(read()))}
 
 
 def open_store(url: str | os.PathLike, *, storage_options: dict | None = None) -> TileStore:

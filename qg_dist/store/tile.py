@@ -28,6 +28,7 @@ class Tile:
     # cell, which of the tile's own are copied elsewhere, and the cell (+-inf where it is not walled)
     ghosts: GaussianScene | None = None  # [g] rows in increasing ghost_index
     ghost_index: np.ndarray | None = None  # [g] int64 source rows of the ghosts
+    ghost_labels: np.ndarray | None = None  # [g] int32 their labels (stores that keep them, else None)
     shared: np.ndarray | None = None  # [n] bool: own Gaussian also drawn (clipped) by other tiles
     clip_lo: np.ndarray | None = None  # [3] float64
     clip_hi: np.ndarray | None = None  # [3] float64

@@ -74,6 +74,8 @@ class TileWriter:
         shapes = {"positions": (3,), "scales": (3,), "quats": (4,), "opacity": (), "sh": (k, 3), "source_index": ()}
         cols = {name: (*schema.TILE_COLUMNS[name], shapes[name]) for name in shapes}
         if kind == 1:
+            if self.plan.get("ghost_labels"):
+                cols["labels"] = (*schema.OPTIONAL_COLUMNS["labels"], ())
             return cols
         if self.plan["has_labels"]:
             cols["labels"] = (*schema.OPTIONAL_COLUMNS["labels"], ())

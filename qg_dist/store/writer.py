@@ -232,6 +232,7 @@ def _plan(imp: _Import) -> tuple[dict, PartPlan, Survey]:
     attrs = {
         "format": schema.FORMAT, "version": schema.VERSION, "complete": False, "stage": "plan",
         "n_gaussians": int(sv.n), **imp.want, **sv.columns, "has_labels": imp.labels is not None,
+        "ghost_labels": imp.labels is not None,
         "ghost_sigmas": GHOST_SIGMAS,
         "bounds": "tile_bounds_*: union of the exact axis-aligned boxes of the 3-sigma ellipsoids",
     }
