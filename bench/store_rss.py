@@ -89,13 +89,22 @@ def child_time(args) -> int:
         from qg_dist.store import open_store
         from qg_dist.sortlast.render import render_store
 
+        from qg_dist.sortlast.cache import TileCache
+
         store = open_store(args.path)
         render_store(store, cams[0].scaled(0.03))
         for cam in cams:
             stats: dict = {}
             t = time.perf_counter()
             render_store(store, cam, stats=stats)
-            out.append({"view": cam.name, "render_s": time.perf_counter() - t, **stats})
+            row = {"view": cam.name, "render_s": time.perf_counter() - t,
+                   **{k: v for k, v in stats.items() if k != "drawn"}}
+            cache = TileCache(store, 8 << 30)  # every tile the view reads, kept with its prepared rows
+            render_store(store, cam, cache=cache)
+            t = time.perf_counter()
+            render_store(store, cam, cache=cache)
+            row["cached_s"] = time.perf_counter() - t
+            out.append(row)
     else:
         from qg_dist.render.api import render
         from qg_dist.scene.io import load_scene
@@ -341,8 +350,8 @@ def main() -> int:
              f"{args.width}x{args.height}, `qg synth city` (SH degree 0), `qg tile --max-per-tile {args.max_per_tile:,}`. "
              "Peak RSS = ru_maxrss of the whole `qg render` child process (Python, imports, scene or tiles, "
              "frame, npz write). Per-view time = the render call alone, in a separate child: `render_store` "
-             "reading every tile from the store (no cache) vs `render` of the scene already in memory (the "
-             "scene's load time is listed apart).", "",
+             "reading every tile from the store (no cache), then again with the tiles it read cached (loaded and "
+             "prepared once) vs `render` of the scene already in memory (the scene's load time is listed apart).", "",
              "| N | tiles | STORE peak RSS MiB | SCENE peak RSS MiB | STORE wall s | SCENE wall s | max_id equal |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
@@ -350,13 +359,15 @@ def main() -> int:
                      f"{r['mono_wall']:.1f} | {r['ids_equal']:.4%} |")
     lines += ["", "Per-view render time (the call alone; JIT warmed up) and frustum culling (tiles skipped from the "
                   "index or by their splat footprint, never read / never drawn):", "",
-              "| N | view | tiled s | mono s (scene load s) | tiled / mono | tiles rendered / culled | culling rate |",
-              "| --- | --- | --- | --- | --- | --- | --- |"]
+              "| N | view | tiled s | tiles cached s | mono s (scene load s) | tiled / mono | cached / mono | "
+              "tiles rendered / culled | culling rate |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         for st, mo in zip(r["store_time"], r["mono_time"]):
             culled = st["skipped_by_index"] + st["skipped_by_splats"]
-            lines.append(f"| {r['n']:,} | {st['view']} | {st['render_s']:.2f} | {mo['render_s']:.2f} ({mo['load_s']:.1f}) | "
-                         f"{st['render_s'] / mo['render_s']:.1f}x | {st['rendered']} / {culled} | "
+            lines.append(f"| {r['n']:,} | {st['view']} | {st['render_s']:.2f} | {st['cached_s']:.2f} | "
+                         f"{mo['render_s']:.2f} ({mo['load_s']:.1f}) | {st['render_s'] / mo['render_s']:.1f}x | "
+                         f"{st['cached_s'] / mo['render_s']:.2f}x | {st['rendered']} / {culled} | "
                          f"{culled / max(st['tiles'], 1):.1%} |")
     lines += ["", f"`qg query` of {args.query!r} on the same whole-city view (annotations segmenter; the label render "
                   "rides along with the image pass), peak RSS of the whole child process:", "",

@@ -44,11 +44,11 @@ from qg_dist.distributed.faults import actor_env
 from qg_dist.distributed.reducer import reduce_on_ray
 from qg_dist.errors import QGInputError
 from qg_dist.executors.base import query_candidates
-from qg_dist.sources.label_window import is_small, paste_masks, spec_window, tiles_in_window, window_camera
 from qg_dist.query.pipeline import reduce_query
 from qg_dist.query.views import RenderedView
 from qg_dist.render.channels import CHANNELS_PER_PASS, ChannelSpec
 from qg_dist.sortlast.render import tiles_reaching
+from qg_dist.sources.label_window import is_small, paste_masks, spec_window, tiles_in_window, window_camera
 from qg_dist.store.order import camera_order
 
 MIB = 1 << 20
@@ -244,17 +244,17 @@ class RayExecutor:
         """[spec.n, H, W] masks per view of ``batch``, rendered through each view's window."""
         drawn_of = drawn_of or {}
         rects = [spec_window(self.source, spec, cams[i]) for i in batch]
-        drawn = [k for k, r in enumerate(rects) if r is not None]
-        wins = [window_camera(cams[batch[k]], rects[k]) for k in drawn]
-        only = [tiles_in_window(drawn_of.get(batch[k]), rects[k]) for k in drawn]
+        shown = [k for k, r in enumerate(rects) if r is not None]  # the views the instances can reach
+        wins = [window_camera(cams[batch[k]], rects[k]) for k in shown]
+        only = [tiles_in_window(drawn_of.get(batch[k]), rects[k]) for k in shown]
         got = []
         if wins:
             self.actors(sum(cams[i].width * cams[i].height for i in batch), CHANNELS_PER_PASS)  # full-view budget
             got = self._render_batch(wins, list(range(len(wins))), spec, image=False, only=only,
-                                     cull=all(is_small(cams[batch[k]], rects[k]) for k in drawn))
+                                     cull=all(is_small(cams[batch[k]], rects[k]) for k in shown))
         self.mask_frame_pixels += sum(cams[i].width * cams[i].height for i in batch)
         self.mask_pixels += sum(c.width * c.height for c in wins)
-        masks = dict(zip(drawn, (m for _, m, _ in got)))
+        masks = dict(zip(shown, (m for _, m, _ in got)))
         return [paste_masks(masks.get(k), rects[k], cams[i], spec.n) for k, i in enumerate(batch)]
 
     def _reach(self, batch: list[Camera], only: list | None = None) -> dict[int, list[int]]:
@@ -294,7 +294,7 @@ class RayExecutor:
             if key not in cams_ref:
                 cams_ref[key] = ray.put([batch[v] for v in views])
             a = actors[int(self.owner[t])]
-            refs = a.render.options(num_returns=len(views)).remote(t, cams_ref[key], spec_ref, cull)  # ... views inside
+            refs = a.render.options(num_returns=len(views)).remote(t, cams_ref[key], spec_ref, cull)  # views inside
             refs = [refs] if len(views) == 1 else list(refs)
             for v, r in zip(views, refs):
                 part[(v, t)] = r
