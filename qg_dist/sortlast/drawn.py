@@ -105,12 +105,13 @@ def _merged(tile) -> tuple[GaussianScene, np.ndarray, np.ndarray, np.ndarray]:
     order[from_own] = np.arange(n)
     order[~from_own] = n + np.arange(g)
 
-    def col(a, b):  # rows as raw bytes: one compiled version of the merge serves every column
+    def col(a, b):  # rows as raw 4-byte words (or bytes): two compiled versions of the merge serve every column
         a, b = np.ascontiguousarray(a), np.ascontiguousarray(b, a.dtype)
         out = np.empty((n + g,) + a.shape[1:], a.dtype)
         w = int(np.prod(a.shape[1:], dtype=np.int64))  # elements per row (reshape cannot infer it for 0 rows)
-        _merge_rows(a.reshape(n, w).view(np.uint8), b.reshape(g, w).view(np.uint8), from_own,
-                    out.reshape(n + g, w).view(np.uint8))
+        word = np.uint32 if a.dtype.itemsize % 4 == 0 else np.uint8
+        _merge_rows(a.reshape(n, w).view(word), b.reshape(g, w).view(word), from_own,
+                    out.reshape(n + g, w).view(word))
         return out
 
     sc, gh = tile.scene, tile.ghosts
