@@ -164,7 +164,8 @@ def test_block_recorder_marks_the_blocks_a_partial_covered():
 
 
 def test_splat_hits_kernel_matches_its_reference(city):
-    from qg_dist.sortlast.cull import splat_hits, splat_hits_reference
+    from qg_dist.sortlast.cull import splat_hits
+    from qg_dist.sortlast.footprint import splat_boxes
     from qg_dist.sortlast.render import crop_camera
 
     mem, _, cams = city
@@ -172,7 +173,7 @@ def test_splat_hits_kernel_matches_its_reference(city):
     for cam in cams[::7]:
         for c in (cam, crop_camera(cam, (30, 20, 61, 45))):
             fast = splat_hits(sc.positions, sc.scales, c)
-            np.testing.assert_array_equal(fast, splat_hits_reference(sc.positions, sc.scales, c))
+            np.testing.assert_array_equal(fast, splat_boxes(sc.positions, sc.scales, c)[0])
             assert 0 < fast.sum() < len(sc) or c is cam
 
 
@@ -191,8 +192,8 @@ def test_a_culled_tile_draws_the_window_as_the_whole_tile_does(city):
         for cam in cams[::9]:
             win = crop_camera(cam, (40, 25, 100, 70))
             whole = render_tile(tile, win, features=feats)
-            sub, rows = cull_tile(tile, win)
-            assert sub is None or len(rows) < len(tile) + len(tile.ghosts)
+            sub = cull_tile(tile, win)
+            assert sub is None or len(sub) + len(sub.ghosts) < len(tile) + len(tile.ghosts)
             fresh = st.store.load_tile(t)  # nothing prepared: the culled path
             cut = window_tile(fresh, win)
             assert (cut is None) == (sub is None) and (cut is None or cut.part)

@@ -262,11 +262,7 @@ class RayExecutor:
         ``only[v]``: when not None, view v's tiles are at most those."""
         reach: dict[int, list[int]] = defaultdict(list)
         for v, cam in enumerate(batch):
-            hit = tiles_reaching(self.store.index, self.store.clip_boxes, cam)
-            if only is not None and only[v] is not None:
-                keep = np.zeros_like(hit)
-                keep[np.asarray(only[v], np.int64)] = True
-                hit &= keep
+            hit = tiles_reaching(self.store.index, self.store.clip_boxes, cam, None if only is None else only[v])
             for t in np.flatnonzero(hit):
                 reach[int(t)].append(v)
         return reach

@@ -10,10 +10,10 @@ import numpy as np
 from qg_dist.cameras.model import Camera
 from qg_dist.config import Config
 from qg_dist.executors.base import query_candidates
-from qg_dist.sources.label_window import is_small, paste_masks, spec_window, tiles_in_window, window_camera
 from qg_dist.query.pipeline import reduce_query
 from qg_dist.query.views import RenderedView
 from qg_dist.render.channels import CHANNELS_PER_PASS, ChannelSpec, coverage_masks
+from qg_dist.sources.label_window import is_small, paste_masks, spec_window, tiles_in_window, window_camera
 
 
 class LocalExecutor:
@@ -59,8 +59,8 @@ class LocalExecutor:
 
     def render_masks(self, cams: list[Camera], indices: list[int], channels: ChannelSpec, *,
                      drawn: list | None = None) -> list[np.ndarray]:
-        rects = [None] * len(indices) if drawn is None else drawn
-        return [self._window_masks(cams[i], channels.chunks(CHANNELS_PER_PASS), r) for i, r in zip(indices, rects)]
+        each = [None] * len(indices) if drawn is None else drawn
+        return [self._window_masks(cams[i], channels.chunks(CHANNELS_PER_PASS), d) for i, d in zip(indices, each)]
 
     def _window_masks(self, cam: Camera, chunks: list[ChannelSpec], drawn=None) -> np.ndarray:
         """Each chunk's coverage masks, drawn only in the window its instances can reach (and from a

@@ -180,48 +180,65 @@ def index_footprints(index, clip_lo: np.ndarray, clip_hi: np.ndarray, cam: Camer
 
 # -- per Gaussian, once a tile is loaded ----------------------------------------------------------------
 
+def splat_boxes(positions: np.ndarray, log_scales: np.ndarray, cam: Camera):
+    """(hit [n] bool, u, v, r [n]): each Gaussian's box (centre +- 3 j s_max / z + margin, in front of the
+    near plane) and whether it meets the image, in plain numpy (the reference of ``splat_box``)."""
+    p = np.asarray(positions, np.float64) @ np.asarray(cam.R, np.float64).T + np.asarray(cam.t, np.float64)
+    z = p[:, 2]
+    front = z > Z_NEAR
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = 3.0 * jacobian_bound(cam) * np.exp(np.asarray(log_scales, np.float64).max(axis=1)) / z
+        r += FOOTPRINT_MARGIN
+        u = cam.fx * p[:, 0] / z + cam.ppx - 0.5  # pixel i is hit only if |i - (u - 0.5)| <= radius
+        v = cam.fy * p[:, 1] / z + cam.ppy - 0.5
+        hit = front & (u + r >= 0) & (u - r <= cam.width - 1) & (v + r >= 0) & (v - r <= cam.height - 1)
+    return hit, u, v, r
+
+
 def splat_footprint(positions: np.ndarray, log_scales: np.ndarray, cam: Camera) -> Rect | None:
     """Conservative pixel rect of the Gaussians ``positions`` [n, 3] / ``log_scales`` [n, 3] (union of the
     per-Gaussian boxes that meet the image), or None when none can reach it."""
     if len(positions) == 0:
         return None
-    R, t = np.asarray(cam.R, np.float64), np.asarray(cam.t, np.float64)
-    p = np.asarray(positions, np.float64) @ R.T + t
-    front = p[:, 2] > Z_NEAR
-    if not front.any():
-        return None
-    p = p[front]
-    z = p[:, 2]
-    r = 3.0 * jacobian_bound(cam) * np.exp(np.asarray(log_scales, np.float64)[front].max(axis=1)) / z
-    r += FOOTPRINT_MARGIN
-    u = cam.fx * p[:, 0] / z + cam.ppx - 0.5  # pixel i is hit only if |i - (u - 0.5)| <= radius
-    v = cam.fy * p[:, 1] / z + cam.ppy - 0.5
-    hit = (u + r >= 0) & (u - r <= cam.width - 1) & (v + r >= 0) & (v - r <= cam.height - 1)
+    hit, u, v, r = splat_boxes(positions, log_scales, cam)
     if not hit.any():
         return None
     u, v, r = u[hit], v[hit], r[hit]
     return _rect(float(np.min(u - r)), float(np.min(v - r)), float(np.max(u + r)), float(np.max(v + r)), cam)
 
 
+@njit(cache=True, inline="always")
+def splat_box(pos, i, smax_i, cam, k3, margin):
+    """(meets the image, u, v, r) of row ``i``'s box, centre (u, v) +- r = 3 j s / z + margin, at depth
+    z > Z_NEAR; cam = R (9), t (3), fx, fy, ppx, ppy, W, H. The one per-Gaussian bound of every kernel here
+    and of qg_dist.sortlast.cull."""
+    px, py, pz = np.float64(pos[i, 0]), np.float64(pos[i, 1]), np.float64(pos[i, 2])
+    z = cam[6] * px + cam[7] * py + cam[8] * pz + cam[11]
+    if not (z > Z_NEAR):
+        return False, 0.0, 0.0, 0.0
+    x = cam[0] * px + cam[1] * py + cam[2] * pz + cam[9]
+    y = cam[3] * px + cam[4] * py + cam[5] * pz + cam[10]
+    r = k3 * smax_i / z + margin
+    u = cam[12] * x / z + cam[14] - 0.5
+    v = cam[13] * y / z + cam[15] - 0.5
+    return (u + r >= 0 and u - r <= cam[16] - 1 and v + r >= 0 and v - r <= cam[17] - 1), u, v, r
+
+
+def camera_vector(cam: Camera) -> np.ndarray:
+    """What ``splat_box`` takes for a camera: R (9), t (3), fx, fy, ppx, ppy, W, H as float64."""
+    return np.concatenate([np.asarray(cam.R, np.float64).reshape(9), np.asarray(cam.t, np.float64),
+                           [cam.fx, cam.fy, cam.ppx, cam.ppy, float(cam.width), float(cam.height)]])
+
+
 @njit(cache=True)
 def _footprint(pos, smax, cam, k3, margin):
-    """(umin, vmin, umax, vmax, hit) of the per-Gaussian boxes (centre +- 3 j s / z + margin) meeting the
-    image; cam = R (9), t (3), fx, fy, ppx, ppy, W, H."""
+    """(umin, vmin, umax, vmax, hit) of the per-Gaussian boxes (``splat_box``) meeting the image."""
     umin = vmin = np.inf
     umax = vmax = -np.inf
     hit = False
-    W, H = cam[16], cam[17]
     for i in range(pos.shape[0]):
-        px, py, pz = np.float64(pos[i, 0]), np.float64(pos[i, 1]), np.float64(pos[i, 2])
-        z = cam[6] * px + cam[7] * py + cam[8] * pz + cam[11]
-        if not (z > Z_NEAR):
-            continue
-        x = cam[0] * px + cam[1] * py + cam[2] * pz + cam[9]
-        y = cam[3] * px + cam[4] * py + cam[5] * pz + cam[10]
-        r = k3 * smax[i] / z + margin
-        u = cam[12] * x / z + cam[14] - 0.5
-        v = cam[13] * y / z + cam[15] - 0.5
-        if u + r >= 0 and u - r <= W - 1 and v + r >= 0 and v - r <= H - 1:
+        meets, u, v, r = splat_box(pos, i, smax[i], cam, k3, margin)
+        if meets:
             hit = True
             umin = min(umin, u - r)
             vmin = min(vmin, v - r)
@@ -234,10 +251,8 @@ def footprint_fast(positions: np.ndarray, max_scale: np.ndarray, cam: Camera) ->
     """``splat_footprint(positions, log(max_scale) per row, cam)``: rows [n, 3], largest linear scale [n]."""
     if len(positions) == 0:
         return None
-    camv = np.concatenate([np.asarray(cam.R, np.float64).reshape(9), np.asarray(cam.t, np.float64),
-                           [cam.fx, cam.fy, cam.ppx, cam.ppy, float(cam.width), float(cam.height)]])
     u0, v0, u1, v1, hit = _footprint(np.ascontiguousarray(positions), np.ascontiguousarray(max_scale, np.float64),
-                                     camv, 3.0 * jacobian_bound(cam), FOOTPRINT_MARGIN)
+                                     camera_vector(cam), 3.0 * jacobian_bound(cam), FOOTPRINT_MARGIN)
     return _rect(u0, v0, u1, v1, cam) if hit else None
 
 

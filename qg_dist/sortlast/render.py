@@ -113,13 +113,20 @@ def window_tile(tile: Tile, cam: Camera) -> Tile | None:
     pixels), None when none can."""
     if tile.drawn is not None:
         return tile
-    return cull_tile(tile, cam)[0]
+    return cull_tile(tile, cam)
 
 
-def tiles_reaching(index: TileIndex, boxes: tuple[np.ndarray, np.ndarray], cam: Camera) -> np.ndarray:
-    """bool [T]: the tiles whose index footprint meets the view (the others are never read for it).
+def tiles_reaching(index: TileIndex, boxes: tuple[np.ndarray, np.ndarray], cam: Camera,
+                   only: np.ndarray | None = None) -> np.ndarray:
+    """bool [T]: the tiles whose index footprint meets the view (the others are never read for it), and
+    with ``only`` (tile ids known to be all that can draw here, e.g. from a recorded ``drawn``) among those.
     ``boxes``: the tiles' clip boxes (``clip_boxes(tree)``, once per store)."""
-    return index_footprints(index, boxes[0], boxes[1], cam)[:, 0] >= 0
+    reach = index_footprints(index, boxes[0], boxes[1], cam)[:, 0] >= 0
+    if only is not None:
+        keep = np.zeros_like(reach)
+        keep[np.asarray(only, np.int64)] = True
+        reach &= keep
+    return reach
 
 
 def render_tiled(tree: KdTree, index: TileIndex, load: Callable[[int], Tile], cam: Camera, *,
@@ -136,11 +143,7 @@ def render_tiled(tree: KdTree, index: TileIndex, load: Callable[[int], Tile], ca
     are known to draw nothing in this view, e.g. from a recorded ``drawn``); ``cull``: ``cam`` is a small
     window (``window_tile``)."""
     order = camera_order(tree, cam) if order is None else np.asarray(order)
-    reach = tiles_reaching(index, boxes if boxes is not None else clip_boxes(tree), cam)
-    if only is not None:
-        keep = np.zeros_like(reach)
-        keep[np.asarray(only, np.int64)] = True
-        reach &= keep
+    reach = tiles_reaching(index, boxes if boxes is not None else clip_boxes(tree), cam, only)
     acc = FrontToBack(cam.height, cam.width)
     drawn = BlockRecorder(cam.height, cam.width)
     n_index_skip = n_splat_skip = pixels = 0

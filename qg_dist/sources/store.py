@@ -19,11 +19,11 @@ from qg_dist.cameras.model import Camera
 from qg_dist.errors import QGInputError
 from qg_dist.render.channels import ChannelSpec
 from qg_dist.render.types import RenderResult
+from qg_dist.scene.label_bounds import LabelBounds
 from qg_dist.scene.model import GaussianScene
 from qg_dist.sortlast.cache import TileCache, shared_lru
 from qg_dist.sortlast.render import render_store
 from qg_dist.sources.identity import digest
-from qg_dist.scene.label_bounds import LabelBounds
 from qg_dist.store.gather import gather_labels, gather_scene, ids_with_labels
 from qg_dist.store.label_bounds import store_label_bounds
 from qg_dist.store.positions import StorePositions

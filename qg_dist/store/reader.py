@@ -23,6 +23,7 @@ from functools import cached_property
 import numpy as np
 
 from qg_dist.errors import QGInputError
+from qg_dist.scene.label_bounds import LabelBounds
 from qg_dist.scene.model import GaussianScene
 from qg_dist.store import schema
 from qg_dist.store.kdtree import KdTree
@@ -82,8 +83,6 @@ class TileStore:
     def instance_bounds(self):
         """Each instance's centre box and largest scale (LabelBounds) as the import wrote them in the index,
         or None (no labels, or a store written before they were)."""
-        from qg_dist.scene.label_bounds import LabelBounds
-
         if not self.has_labels or "instance_label" not in self._root["index"]:
             return None
         ig = self._root["index"]
