@@ -29,6 +29,28 @@ def test_grid_dbscan_equals_sklearn(seed, eps, ms):
         assert ours[i] in set(ours[near].tolist())
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), eps=st.floats(0.05, 1.5), ms=st.integers(1, 15))
+def test_cell_kernels_give_the_per_point_kernels_labels(seed, eps, ms):
+    """The fast kernels (neighbour cells once per cell, each core pair once, a border point stops at its
+    first core neighbour) against the plain per-point ones: the very same labels, duplicates included."""
+    rng = np.random.default_rng(seed)
+    pts = np.concatenate([rng.normal(c, 0.2, (rng.integers(5, 600), 3)) for c in rng.uniform(-3, 3, (5, 3))]
+                         + [rng.uniform(-6, 6, (100, 3))])
+    pts = np.concatenate([pts, pts[: len(pts) // 5]])  # exact duplicates: zero distances, shared cells
+    np.testing.assert_array_equal(dbscan(pts, eps, ms), dbscan(pts, eps, ms, kernels="points"))
+
+
+def test_cell_kernels_on_a_dense_surface_and_without_core_points():
+    rng = np.random.default_rng(3)
+    wall = np.c_[rng.uniform(0, 20, 20_000), np.zeros(20_000), rng.uniform(0, 10, 20_000)]
+    for eps, ms in ((0.15, 9), (0.05, 9), (0.5, 1)):
+        ours = dbscan(wall, eps, ms)
+        np.testing.assert_array_equal(ours, dbscan(wall, eps, ms, kernels="points"))
+    assert (dbscan(wall, 1e-4, 3) == -1).all()  # no core point: all noise, as the reference says
+    np.testing.assert_array_equal(dbscan(wall, 1e-4, 3), dbscan(wall, 1e-4, 3, kernels="points"))
+
+
 def _object_with_clutter(rng):
     obj = rng.uniform([0, 0, 0], [4, 2, 1.5], (3000, 3))  # a car-sized box
     road = np.c_[rng.uniform(-3, 7, (1500, 2)), rng.normal(-0.2, 0.02, 1500)]  # attached ground patch

@@ -3,6 +3,8 @@
 scikit-learn's DBSCAN materialises every point's neighbour list at once (O(n^2) memory on dense data); here
 points are bucketed into cells of edge eps, each point scans the 27 cells around it twice (count, then
 union-find over core points), so memory is O(n) whatever the density. Time O(sum of neighbourhood sizes).
+The fast kernels (``_count_by_cell``, ``_link_by_cell``) look the 27 cells up once per cell and join each
+core pair once; the plain per-point kernels are kept as their reference (``kernels="points"``).
 
 Semantics match sklearn.cluster.DBSCAN (a point counts itself; core iff >= min_samples points within eps
 inclusive); border points go to the cluster of their first core neighbour in scan order, which, as in
@@ -80,6 +82,103 @@ def _link(pts, cells, ukeys, starts, ny, nz, eps2, core):
                                     parent[max(ri, rj)] = min(ri, rj)
                             elif border_of[i] < 0:
                                 border_of[i] = j
+    return _labels(parent, border_of, core)
+
+
+@nb.njit(inline="always")
+def _neighbour_cells(ukeys, starts, key, ny, nz, lo, hi):
+    """The point ranges [lo[k], hi[k]) of the 27 cells around cell ``key``, in the scan order dx, dy, dz.
+    The three dz cells of a (dx, dy) are consecutive keys: one binary search finds all three."""
+    cx, r = key // (ny * nz), key % (ny * nz)
+    cy, cz = r // nz, r % nz
+    m = ukeys.shape[0]
+    k = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            base = (cx + dx) * ny * nz + (cy + dy) * nz + (cz - 1)
+            j = np.searchsorted(ukeys, base)
+            for dz in range(3):
+                if j < m and ukeys[j] == base + dz:
+                    lo[k], hi[k] = starts[j], starts[j + 1]
+                    j += 1
+                else:
+                    lo[k], hi[k] = 0, 0
+                k += 1
+
+
+@nb.njit(inline="always")
+def _within(pts, p0, p1, p2, j, eps2):
+    d0 = p0 - pts[j, 0]
+    d1 = p1 - pts[j, 1]
+    d2 = p2 - pts[j, 2]
+    return d0 * d0 + d1 * d1 + d2 * d2 <= eps2
+
+
+@nb.njit(parallel=True, cache=True)
+def _count_by_cell(pts, ukeys, starts, ny, nz, eps2):
+    """= _count_neighbours, a cell at a time: the 27 neighbour cells are looked up once per cell, not once
+    per point (points are sorted by cell)."""
+    n = pts.shape[0]
+    counts = np.zeros(n, np.int64)
+    for c in nb.prange(ukeys.shape[0]):
+        lo = np.empty(27, np.int64)
+        hi = np.empty(27, np.int64)
+        _neighbour_cells(ukeys, starts, ukeys[c], ny, nz, lo, hi)
+        for i in range(starts[c], starts[c + 1]):
+            p0, p1, p2 = pts[i, 0], pts[i, 1], pts[i, 2]
+            m = 0
+            for k in range(27):
+                for j in range(lo[k], hi[k]):
+                    if _within(pts, p0, p1, p2, j, eps2):
+                        m += 1
+            counts[i] = m
+    return counts
+
+
+@nb.njit(cache=True)
+def _link_by_cell(pts, ukeys, starts, ny, nz, eps2, core):
+    """= _link (the same labels), a cell at a time: neighbour cells looked up once per cell; a core pair is
+    joined once (from its lower index: union is symmetric); a border point stops at its first core neighbour
+    in the scan order (the one _link keeps); a cell with no core point is passed over."""
+    n = pts.shape[0]
+    ncore = np.zeros(n + 1, np.int64)  # ncore[b] - ncore[a]: core points in [a, b)
+    for i in range(n):
+        ncore[i + 1] = ncore[i] + (1 if core[i] else 0)
+    parent = np.arange(n)
+    border_of = np.full(n, -1, np.int64)
+    lo = np.empty(27, np.int64)
+    hi = np.empty(27, np.int64)
+    for c in range(ukeys.shape[0]):
+        _neighbour_cells(ukeys, starts, ukeys[c], ny, nz, lo, hi)
+        for i in range(starts[c], starts[c + 1]):
+            p0, p1, p2 = pts[i, 0], pts[i, 1], pts[i, 2]
+            if core[i]:
+                for k in range(27):
+                    if ncore[hi[k]] == ncore[lo[k]]:
+                        continue
+                    for j in range(max(lo[k], i + 1), hi[k]):
+                        if core[j] and _within(pts, p0, p1, p2, j, eps2):
+                            ri, rj = _find(parent, i), _find(parent, j)
+                            if ri != rj:
+                                parent[max(ri, rj)] = min(ri, rj)
+            else:
+                found = False
+                for k in range(27):
+                    if ncore[hi[k]] == ncore[lo[k]]:
+                        continue
+                    for j in range(lo[k], hi[k]):
+                        if core[j] and _within(pts, p0, p1, p2, j, eps2):
+                            border_of[i] = j
+                            found = True
+                            break
+                    if found:
+                        break
+    return _labels(parent, border_of, core)
+
+
+@nb.njit(cache=True)
+def _labels(parent, border_of, core):
+    n = parent.shape[0]
     labels = np.full(n, -1, np.int64)
     root_label = np.full(n, -1, np.int64)
     k = 0
@@ -96,14 +195,19 @@ def _link(pts, cells, ukeys, starts, ny, nz, eps2, core):
     return labels
 
 
-def dbscan(points: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
-    """Labels [n] int64 (clusters 0..k-1 in order of their first core point, -1 noise) of points [n, 3]."""
+def dbscan(points: np.ndarray, eps: float, min_samples: int, *, kernels: str = "cells") -> np.ndarray:
+    """Labels [n] int64 (clusters 0..k-1 in order of their first core point, -1 noise) of points [n, 3].
+
+    ``kernels``: "cells" (neighbour cells looked up once per cell; the default) or "points" (once per point:
+    the plain kernels, the reference the fast ones are tested against); both give the same labels."""
     pts = np.asarray(points, np.float64)
     n = len(pts)
     if n == 0:
         return np.empty(0, np.int64)
     if not eps > 0 or min_samples < 1:
         raise ValueError(f"need eps > 0 and min_samples >= 1, got {eps}, {min_samples}")
+    if kernels not in ("cells", "points"):
+        raise ValueError(f"unknown kernels {kernels!r} (cells, points)")
     idx = np.floor((pts - pts.min(axis=0)) / eps).astype(np.int64) + 1  # +1: neighbours of cell 0 stay >= 0
     nx, ny, nz = (idx.max(axis=0) + 2).tolist()
     if float(nx) * ny * nz > 2**62:
@@ -113,8 +217,14 @@ def dbscan(points: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
     pts_s, cells_s = np.ascontiguousarray(pts[order]), cells[order]
     ukeys, starts = np.unique(cells_s, return_index=True)
     starts = np.append(starts, n).astype(np.int64)
-    counts = _count_neighbours(pts_s, cells_s, ukeys, starts, ny, nz, eps * eps)
-    labels_s = _link(pts_s, cells_s, ukeys, starts, ny, nz, eps * eps, counts >= min_samples)
+    if kernels == "cells":
+        core = _count_by_cell(pts_s, ukeys, starts, ny, nz, eps * eps) >= min_samples
+        if not core.any():  # no core point: all noise
+            return np.full(n, -1, np.int64)
+        labels_s = _link_by_cell(pts_s, ukeys, starts, ny, nz, eps * eps, core)
+    else:
+        counts = _count_neighbours(pts_s, cells_s, ukeys, starts, ny, nz, eps * eps)
+        labels_s = _link(pts_s, cells_s, ukeys, starts, ny, nz, eps * eps, counts >= min_samples)
     labels = np.empty(n, np.int64)
     labels[order] = labels_s
     # renumber by first appearance in input order, so labels don't depend on the grid
