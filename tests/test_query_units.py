@@ -188,6 +188,77 @@ def test_convex_members_by_facet_planes_equals_the_delaunay_reference(seed):
         assert np.array_equal(fast, ref)
 
 
+def test_under_completion_takes_a_canopys_hidden_underside_not_what_is_below_it():
+    """A tree on a ground plane: a dome canopy (radius 4 at 6 m, its skirt down to 5.9 m) over a flat
+    underside disc and a filled interior, on a trunk. The views saw the dome and the skirt (the core). Under
+    that surface and above its lowest point: the underside and the interior. Not the trunk, the ground, a
+    bench beside it (all below the whole core: the views saw those and the masks judge them), not a bird
+    above. The column under the core's lowest point (support_members) takes none of the underside."""
+    from qg_dist.query.complete import support_members, under_members
+
+    rng = np.random.default_rng(4)
+    ground = np.column_stack([rng.uniform(-20, 20, 40000), rng.uniform(-20, 20, 40000), rng.normal(0, 0.02, 40000)])
+    d = rng.normal(size=(20000, 3))
+    d[:, 2] = np.abs(d[:, 2])
+    dome = 4.0 * d / np.linalg.norm(d, axis=1, keepdims=True) + [0.0, 0.0, 6.0]
+    a = rng.uniform(0, 2 * np.pi, 3000)
+    skirt = np.column_stack([4.0 * np.cos(a), 4.0 * np.sin(a), rng.uniform(5.9, 6.0, 3000)])
+    r, a = 3.4 * np.sqrt(rng.uniform(0, 1, 4000)), rng.uniform(0, 2 * np.pi, 4000)  # in from the skirt
+    underside = np.column_stack([r * np.cos(a), r * np.sin(a), np.full(4000, 6.0)])
+    interior = (dome[:3000] - [0.0, 0.0, 6.0]) * 0.6 + [0.0, 0.0, 6.05]  # inside the dome, above 6 m
+    trunk = np.column_stack([rng.normal(0, 0.15, 1500), rng.normal(0, 0.15, 1500), rng.uniform(0.1, 5.8, 1500)])
+    bench = np.column_stack([rng.uniform(5, 6.5, 400), rng.uniform(-0.5, 0.5, 400), rng.uniform(0.1, 0.8, 400)])
+    bird = np.array([[0.0, 0.0, 14.0]])
+    core = np.concatenate([dome, skirt])
+    hidden = np.concatenate([underside, interior])
+    cand = np.concatenate([hidden, ground, trunk, bench, bird])
+    up = np.array([0.0, 0.0, 1.0])
+    got = under_members(core, cand, up)
+    n_h = len(hidden)
+    assert got[:n_h].mean() > 0.95  # the underside and the interior
+    assert not got[n_h:].any()  # not the ground, the trunk, the bench, the bird
+    assert not support_members(core, cand, up)[:n_h].any()  # the lowest point's column misses it all
+    # y up (a capture's frame): the same answer but where the footprint's cells fall otherwise
+    swap = [0, 2, 1]
+    got_y = under_members(core[:, swap], cand[:, swap], np.array([0.0, 1.0, 0.0]))
+    assert (got_y == got).mean() > 0.995 and not got_y[n_h:].any()
+    assert not under_members(core, bird, up).any()
+
+
+def test_completion_under_adds_only_what_no_view_showed():
+    """complete_instance with support="under": the views saw a dome (radius 3 at 5 m) and one branch hanging
+    from its +x rim down to 3 m (the core); under them hang the canopy's hidden lower bowl and, on the -x
+    side, a seen piece of something else (it won pixels, inside the masks as much as out). The convex hull
+    of the core leaves most of the bowl out; "under" adds the bowl's part above the core's lowest point, and
+    not the seen piece: what a view showed is the masks' call."""
+    from qg_dist.query.complete import complete_instance
+    from qg_dist.query.lift import Votes
+
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(8000, 3))
+    d[:, 2] = np.abs(d[:, 2])
+    dome = 3.0 * d / np.linalg.norm(d, axis=1, keepdims=True) + [0.0, 0.0, 5.0]
+    branch = np.column_stack([rng.uniform(2.6, 3.0, 400), rng.uniform(-0.2, 0.2, 400), rng.uniform(3.0, 5.0, 400)])
+    d = rng.normal(size=(6000, 3))
+    d[:, 2] = -np.abs(d[:, 2])
+    bowl = 2.95 * d / np.linalg.norm(d, axis=1, keepdims=True) + [0.0, 0.0, 5.0]
+    other = np.column_stack([rng.uniform(-2.0, -1.0, 300), rng.uniform(-0.3, 0.3, 300), rng.uniform(3.5, 4.2, 300)])
+    pos = np.concatenate([dome, branch, bowl, other])
+    core = np.arange(len(dome) + len(branch))
+    bowl_ids = np.arange(len(core), len(core) + len(bowl))
+    other_ids = np.arange(len(pos) - len(other), len(pos))
+    seen = np.concatenate([core, other_ids])  # the views showed the core and the other piece
+    votes = Votes(seen, np.where(seen < len(core), 5, 1), np.where(seen < len(core), 0.0, 1.0))
+    up = np.array([0.0, 0.0, 1.0])
+    plain = complete_instance(pos, core, votes, hull="convex")
+    got = complete_instance(pos, core, votes, hull="convex", support_up=up, support="under")
+    reachable = bowl_ids[pos[bowl_ids, 2] > 3.05]  # above the core's lowest point
+    assert np.isin(reachable, plain).mean() < 0.6
+    assert np.isin(reachable, got).mean() > 0.95
+    assert not np.isin(other_ids, got).any() and not np.isin(other_ids, plain).any()
+    assert not np.isin(bowl_ids[pos[bowl_ids, 2] < 2.95], got).any()  # below the whole core: not under it
+
+
 def test_support_completion_takes_the_column_under_a_roof_down_to_the_ground():
     """A box building (walls 0..6 m) on a ground plane, seen from above: only its roof is lifted. The
     column under the roof down to the ground layer is its walls; the ground, the neighbour beside it and

@@ -10,11 +10,13 @@ a wall behind a lamp) is left out. Cost: one pass over the Gaussians inside the 
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from qg_dist.query.lift import Votes
 from qg_dist.query.positions import as_positions
 from qg_dist.query.voxels import dilate as dilate_grid, fill_holes
+from qg_dist.util.sorted_sets import in_sorted
 
 
 def hull_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, resolution: int = 96, dilate: int = 1) -> np.ndarray:
@@ -44,10 +46,10 @@ def convex_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, margin: float 
     shell seen from one side is open; its convex hull still closes it).
 
     A point is inside when it lies on the inner side of every facet plane of the hull (qhull's outward unit
-    normals n and offsets d: n.x + d <= 0, to a tolerance of 1e-9 of the hull's size). The facets are
-    tested a block at a time on the candidates no earlier block put outside, so the cost is about
-    (candidates inside) x (facets): 6x faster than point location in a Delaunay triangulation of the hull
-    (``convex_members_delaunay``, the reference it is tested against) for 2x10^5 candidates."""
+    normals n and offsets d: n.x + d <= 0, to a tolerance of 1e-9 of the hull's size). A numba kernel tests
+    each candidate in the hull's box facet by facet and stops at the first facet it is outside of, so the
+    cost is about (candidates inside) x (facets); point location in a Delaunay triangulation of the hull
+    (``convex_members_delaunay``) is the reference it is tested against."""
     from scipy.spatial import ConvexHull, QhullError
 
     if len(core_pos) < 5 or len(cand_pos) == 0:
@@ -59,18 +61,27 @@ def convex_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, margin: float 
         return hull_members(core_pos, cand_pos, resolution=32, dilate=1)
     normals, offsets = hull.equations[:, :3], hull.equations[:, 3]
     tol = 1e-9 * max(float(np.ptp(verts, axis=0).max()), 1e-12)
-    # facets a block at a time, each block testing only the candidates no earlier block put outside: most
-    # candidates outside are out by the first blocks, so the cost is ~ (inside count) x F
-    alive = np.flatnonzero(np.all((cand_pos >= verts.min(axis=0) - tol) & (cand_pos <= verts.max(axis=0) + tol),
-                                  axis=1))
-    for f in range(0, len(offsets), 32):
-        if not len(alive):
-            break
-        d = cand_pos[alive] @ normals[f:f + 32].T
-        d += offsets[f:f + 32]
-        alive = alive[d.max(axis=1) <= tol]
-    out = np.zeros(len(cand_pos), bool)
-    out[alive] = True
+    return _inside_facets(np.ascontiguousarray(cand_pos, np.float64), np.ascontiguousarray(normals, np.float64),
+                          np.ascontiguousarray(offsets, np.float64), verts.min(axis=0) - tol,
+                          verts.max(axis=0) + tol, tol)
+
+
+@nb.njit(parallel=True, cache=True)
+def _inside_facets(pts, normals, offsets, lo, hi, tol):
+    """bool [m]: the points on the inner side of every facet plane (n.x + d <= tol), each tested facet by
+    facet until the first it is outside of, after its box test."""
+    m, f = pts.shape[0], normals.shape[0]
+    out = np.zeros(m, np.bool_)
+    for i in nb.prange(m):
+        x, y, z = pts[i, 0], pts[i, 1], pts[i, 2]
+        if x < lo[0] or x > hi[0] or y < lo[1] or y > hi[1] or z < lo[2] or z > hi[2]:
+            continue
+        inside = True
+        for k in range(f):
+            if normals[k, 0] * x + normals[k, 1] * y + normals[k, 2] * z + offsets[k] > tol:
+                inside = False
+                break
+        out[i] = inside
     return out
 
 
@@ -154,6 +165,41 @@ def support_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, 
     return out
 
 
+def under_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *, cells: int = 32) -> np.ndarray:
+    """bool [m]: which of cand_pos lie under the core's own surface and above its lowest point: the hollow
+    of a shell seen from the side and above. Views around a tree see its canopy's top and flanks, never its
+    underside; its convex hull keeps the top cap only, and a voxel hull open underneath fills nothing. The
+    core's footprint on the plane normal to ``up`` is cut into ``cells`` squares along its longer side; in
+    each square the core occupies, a candidate below the core's lowest centre there, and above the core's
+    lowest centre anywhere, is under it. What is below the whole core (the ground, a trunk, a guitar's
+    stand and its feet) is not: that is another object, or one the views saw."""
+    up = np.asarray(up, np.float64)
+    up = up / max(float(np.linalg.norm(up)), 1e-12)
+    out = np.zeros(len(cand_pos), bool)
+    if len(core_pos) < 3 or len(cand_pos) == 0:
+        return out
+    # an orthonormal basis (a, b) of the plane normal to up
+    a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    basis = np.stack([a, np.cross(up, a)])
+    fc, fx = core_pos @ basis.T, cand_pos @ basis.T
+    hc, hx = core_pos @ up, cand_pos @ up
+    lo, hi = fc.min(axis=0), fc.max(axis=0)
+    cell = max(float((hi - lo).max()) / cells, 1e-9)
+    shape = np.floor((hi - lo) / cell).astype(np.int64) + 1
+    kc = np.minimum(np.floor((fc - lo) / cell).astype(np.int64), shape - 1)
+    lowest = np.full(int(shape[0] * shape[1]), -np.inf)  # a square the core does not occupy: nothing under it
+    occupied = np.zeros(len(lowest), bool)
+    flat = kc[:, 0] * shape[1] + kc[:, 1]
+    occupied[flat] = True
+    lowest[occupied] = np.inf
+    np.minimum.at(lowest, flat, hc)
+    kx = np.floor((fx - lo) / cell).astype(np.int64)
+    inside = np.all((kx >= 0) & (kx < shape), axis=1)
+    out[inside] = hx[inside] < lowest[kx[inside, 0] * shape[1] + kx[inside, 1]]
+    return out & (hx > hc.min())
+
+
 def contradicted(ids: np.ndarray, votes: Votes) -> np.ndarray:
     """bool [m]: Gaussians that won more pixels outside the masks than inside."""
     pos = np.searchsorted(votes.ids, ids)
@@ -165,10 +211,12 @@ def contradicted(ids: np.ndarray, votes: Votes) -> np.ndarray:
 
 
 def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resolution: int = 96,
-                      dilate: int = 1, hull: str = "voxel", support_up: np.ndarray | None = None) -> np.ndarray:
+                      dilate: int = 1, hull: str = "voxel", support_up: np.ndarray | None = None,
+                      support: str = "column") -> np.ndarray:
     """Sorted ids: core_ids plus the uncontradicted Gaussians inside their hull, and with ``support_up`` (a
-    world up) those of the column under the core down to its ground (``support_members``; the column is
-    searched to 3 times the core's extent below it). positions: the scene's [N, 3] array or a positions
+    world up) those of the column under the core down to its ground (``support="column"``:
+    ``support_members``; the column is searched to 3 times the core's extent below it) or those no view
+    showed under the core's own surface (``support="under"``: ``under_members``, within the core's box). positions: the scene's [N, 3] array or a positions
     source (a store reads only the tiles whose bounds meet the box)."""
     positions = as_positions(positions)
     core_ids = np.unique(core_ids)
@@ -189,7 +237,10 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
     else:
         raise ValueError(f"unknown hull {hull!r} (voxel, convex, box)")
     add = cand[inside]
-    if support_up is not None:
+    if support_up is not None and support == "under":  # within the core's box: the candidates read above
+        below = under_members(core_pos, cand_pos, support_up) & ~in_sorted(cand, votes.ids)
+        add = np.union1d(add, cand[below])
+    elif support_up is not None:
         up = np.asarray(support_up, np.float64) / max(float(np.linalg.norm(support_up)), 1e-12)
         depth = 3.0 * float(np.linalg.norm(hi - lo)) + margin
         below_lo, below_hi = np.minimum(lo, lo - depth * up), np.maximum(hi, hi - depth * up)

@@ -158,7 +158,7 @@ def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig)
     if not cfg.completion:
         return [np.unique(c) for c in cores]
     out = []
-    world_up = ev.up() if cfg.completion_support else None  # one per query: the views' cameras
+    world_up = ev.up() if (cfg.completion_support or cfg.completion_under) else None  # once: the views' cameras
     for c in cores:
         c = np.unique(c)
         if len(c) <= cfg.min_samples:
@@ -166,9 +166,12 @@ def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig)
             continue
         views = ev.showing(c)  # once per core: the hull choice and the consistency of what it adds
         hull = ev.hull_for(c, cfg, views)
-        up = world_up if hull == "box" else None
+        if hull == "box":
+            up, support = (world_up if cfg.completion_support else None), "column"
+        else:
+            up, support = (world_up if cfg.completion_under else None), "under"
         full = complete_instance(positions, c, ev.votes, resolution=cfg.completion_resolution,
-                                 dilate=cfg.completion_dilate, hull=hull, support_up=up)
+                                 dilate=cfg.completion_dilate, hull=hull, support_up=up, support=support)
         added = np.setdiff1d(full, c, assume_unique=True)
         out.append(np.union1d(c, ev.consistent(positions, added, c, cfg.consistency, views)))
     return out
