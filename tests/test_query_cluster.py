@@ -41,6 +41,22 @@ def test_cell_kernels_give_the_per_point_kernels_labels(seed, eps, ms):
     np.testing.assert_array_equal(dbscan(pts, eps, ms), dbscan(pts, eps, ms, kernels="points"))
 
 
+def test_a_border_point_between_two_clusters_goes_where_the_reference_puts_it():
+    """Two dense blobs and, between them, points within eps of a core point of each (border points of two
+    clusters): the fast kernels assign each as the per-point kernels do (its first core neighbour in the
+    scan order), and the blobs stay two clusters."""
+    rng = np.random.default_rng(7)
+    a = rng.normal([0.0, 0.0, 0.0], 0.05, (200, 3))
+    b = rng.normal([1.0, 0.0, 0.0], 0.05, (200, 3))
+    bridge = np.array([[0.49, 0.0, 0.0], [0.5, 0.0, 0.0], [0.51, 0.0, 0.0]])
+    pts = np.concatenate([a, b, bridge])
+    for eps in (0.38, 0.4, 0.42):
+        ours = dbscan(pts, eps, 50)
+        np.testing.assert_array_equal(ours, dbscan(pts, eps, 50, kernels="points"))
+        assert ours[0] != ours[200] and ours[0] >= 0 and ours[200] >= 0
+        assert (ours[400:] >= 0).all()  # the bridge: border points of one cluster or the other
+
+
 def test_cell_kernels_on_a_dense_surface_and_without_core_points():
     rng = np.random.default_rng(3)
     wall = np.c_[rng.uniform(0, 20, 20_000), np.zeros(20_000), rng.uniform(0, 10, 20_000)]

@@ -223,6 +223,9 @@ def test_under_completion_takes_a_canopys_hidden_underside_not_what_is_below_it(
     got_y = under_members(core[:, swap], cand[:, swap], np.array([0.0, 1.0, 0.0]))
     assert (got_y == got).mean() > 0.995 and not got_y[n_h:].any()
     assert not under_members(core, bird, up).any()
+    # beside the canopy, in a square of its footprint box that the core does not occupy: not under it
+    corner = np.array([[3.9, 3.9, 6.2]])  # inside the dome's bounding box, outside its round footprint
+    assert not under_members(core, corner, up).any()
 
 
 def test_completion_under_adds_only_what_no_view_showed():

@@ -74,7 +74,7 @@ def _inside_facets(pts, normals, offsets, lo, hi, tol):
     out = np.zeros(m, np.bool_)
     for i in nb.prange(m):
         x, y, z = pts[i, 0], pts[i, 1], pts[i, 2]
-        if x < lo[0] or x > hi[0] or y < lo[1] or y > hi[1] or z < lo[2] or z > hi[2]:
+        if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]):  # NaN: outside
             continue
         inside = True
         for k in range(f):
@@ -237,6 +237,8 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
     else:
         raise ValueError(f"unknown hull {hull!r} (voxel, convex, box)")
     add = cand[inside]
+    if support not in ("column", "under"):
+        raise ValueError(f"unknown support {support!r} (column, under)")
     if support_up is not None and support == "under":  # within the core's box: the candidates read above
         below = under_members(core_pos, cand_pos, support_up) & ~in_sorted(cand, votes.ids)
         add = np.union1d(add, cand[below])
