@@ -188,12 +188,9 @@ def under_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *,
     cell = max(float((hi - lo).max()) / cells, 1e-9)
     shape = np.floor((hi - lo) / cell).astype(np.int64) + 1
     kc = np.minimum(np.floor((fc - lo) / cell).astype(np.int64), shape - 1)
-    lowest = np.full(int(shape[0] * shape[1]), -np.inf)  # a square the core does not occupy: nothing under it
-    occupied = np.zeros(len(lowest), bool)
-    flat = kc[:, 0] * shape[1] + kc[:, 1]
-    occupied[flat] = True
-    lowest[occupied] = np.inf
-    np.minimum.at(lowest, flat, hc)
+    lowest = np.full(int(shape[0] * shape[1]), np.inf)
+    np.minimum.at(lowest, kc[:, 0] * shape[1] + kc[:, 1], hc)
+    lowest[np.isinf(lowest)] = -np.inf  # a square the core does not occupy: nothing is under it
     kx = np.floor((fx - lo) / cell).astype(np.int64)
     inside = np.all((kx >= 0) & (kx < shape), axis=1)
     out[inside] = hx[inside] < lowest[kx[inside, 0] * shape[1] + kx[inside, 1]]
@@ -216,8 +213,11 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
     """Sorted ids: core_ids plus the uncontradicted Gaussians inside their hull, and with ``support_up`` (a
     world up) those of the column under the core down to its ground (``support="column"``:
     ``support_members``; the column is searched to 3 times the core's extent below it) or those no view
-    showed under the core's own surface (``support="under"``: ``under_members``, within the core's box). positions: the scene's [N, 3] array or a positions
-    source (a store reads only the tiles whose bounds meet the box)."""
+    showed under the core's own surface (``support="under"``: ``under_members``, within the core's box).
+    positions: the scene's [N, 3] array or a positions source (a store reads only the tiles whose bounds
+    meet the box)."""
+    if support not in ("column", "under"):
+        raise ValueError(f"unknown support {support!r} (column, under)")
     positions = as_positions(positions)
     core_ids = np.unique(core_ids)
     if len(core_ids) == 0:
@@ -237,8 +237,6 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
     else:
         raise ValueError(f"unknown hull {hull!r} (voxel, convex, box)")
     add = cand[inside]
-    if support not in ("column", "under"):
-        raise ValueError(f"unknown support {support!r} (column, under)")
     if support_up is not None and support == "under":  # within the core's box: the candidates read above
         below = under_members(core_pos, cand_pos, support_up) & ~in_sorted(cand, votes.ids)
         add = np.union1d(add, cand[below])

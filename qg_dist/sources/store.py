@@ -139,7 +139,7 @@ class StoreSource:
         if not self.store.has_labels:
             return None
         if self._bounds is None:  # written by the import, else one pass over the tiles
-            self._bounds = self.store.instance_bounds() or store_label_bounds(self.store)
+            self._bounds = self.store.instance_bounds() or store_label_bounds(self.store, progress=True)
         return self._bounds
 
     def ground_truth(self, label_sets: Sequence[Sequence[int]]) -> list[np.ndarray]:

@@ -17,7 +17,8 @@ def store_label_bounds(store, *, progress: bool = False) -> LabelBounds:
     if not store.has_labels:
         raise QGInputError(store.url, "the store has no labels (import it with qg tile --labels L.npy)")
     parts = []
-    for t in tqdm(range(store.n_tiles), desc="instance bounds", unit="tile", disable=not progress):
+    # the bar shows only when the pass is long (~10 s at 10^8): a small store's pass stays silent
+    for t in tqdm(range(store.n_tiles), desc="instance bounds", unit="tile", disable=not progress, delay=2):
         lab = store.tile_column(t, "labels")
         if not (lab >= 0).any():
             continue
