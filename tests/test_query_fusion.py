@@ -23,7 +23,8 @@ def test_estimate_within_its_bound_of_the_exact_mean(seed, n, m, max_voxels, spr
     exact = exact_mean_distance(p, f)
     err = np.abs(s.estimate(p) - exact)
     assert err.max() <= s.bound * (1 + 1e-9) + 1e-12
-    assert s.bound <= s.cell * np.sqrt(3) / 2 * (1 + 1e-9) or max_voxels < 4096  # coarsening adds moves
+    voxels = s.bound - s.rounding  # B, the voxel part of the bound (the rest: float32 rounding)
+    assert voxels <= s.cell * np.sqrt(3) / 2 * (1 + 1e-9) or max_voxels < 4096  # coarsening adds moves
 
 
 def test_estimator_is_close_in_practice():

@@ -69,3 +69,133 @@ def test_unique_inverse_equals_np_unique(n, top):
     np.testing.assert_array_equal(ids, want_ids)
     np.testing.assert_array_equal(inv, want_inv.ravel())
     assert ids.dtype == inv.dtype == np.int64
+
+
+# -- the reducer's set and projection kernels against their numpy references ---------------------------------
+
+def _views_of(rng, n_views, ids, pts, *, size=(48, 64)):
+    from qg_dist.cameras.model import Camera
+    from qg_dist.query.consistency import project_pixels, view_mask
+
+    views = []
+    for k in range(n_views):
+        eye = rng.normal(0, 1, 3)
+        eye = 6 * eye / np.linalg.norm(eye)
+        cam = Camera.look_at(f"v{k}", eye, (0, 0, 0), width=size[1], height=size[0], fov_x_deg=50 + 10 * k)
+        i, j, ok = project_pixels(pts[: len(pts) // 2], cam)
+        mask = np.zeros(size, bool)
+        mask[j[ok], i[ok]] = True
+        mask[rng.integers(0, size[0]), :] = True  # a stray row: pixels of other things
+        inside = np.unique(rng.choice(ids, len(ids) // 3))
+        visible = np.unique(rng.choice(ids, int(len(ids) * rng.uniform(0.2, 0.9))))
+        views.append(view_mask(cam, mask, int(k % 3), float(rng.uniform(0, 1)), inside, visible))
+    return views
+
+
+def test_consistency_kernels_equal_the_numpy_reference():
+    from qg_dist.query.consistency import consistency, consistency_reference
+
+    rng = np.random.default_rng(5)
+    for trial in range(6):
+        n = int(rng.integers(1, 400))
+        ids = np.unique(rng.integers(0, 5 * n, n))
+        pts = rng.normal(0, 1.5, (len(ids), 3))
+        pts[rng.random(len(ids)) < 0.05] = np.nan  # a NaN centre votes nowhere
+        pts[rng.random(len(ids)) < 0.05] *= 20  # far out: behind cameras or out of frame
+        views = _views_of(rng, int(rng.integers(1, 7)), np.arange(5 * n), pts)
+        for p in (pts, pts.astype(np.float32)):
+            np.testing.assert_array_equal(consistency(ids, p, views), consistency_reference(ids, p, views))
+    assert consistency(np.zeros(0, np.int64), np.zeros((0, 3)), views).shape == (0,)
+    assert np.isnan(consistency(ids[:3], pts[:3], [])).all()
+
+
+def test_covering_many_equals_covering_each_core():
+    from qg_dist.query.consistency import covering, covering_many
+
+    rng = np.random.default_rng(6)
+    ids = np.arange(3000)
+    views = _views_of(rng, 8, ids, rng.normal(0, 1, (3000, 3)))
+    perm = rng.permutation(ids)
+    cores = [np.sort(perm[a:b]) for a, b in ((0, 5), (5, 400), (400, 1800), (1800, 1801))]
+    want = [[vm.camera.name for vm in covering(views, c)] for c in cores]
+    assert [[vm.camera.name for vm in vs] for vs in covering_many(views, cores)] == want
+    overlapping = [cores[1], np.union1d(cores[1][:50], cores[2])]  # shared ids: one core at a time
+    want = [[vm.camera.name for vm in covering(views, c)] for c in overlapping]
+    assert [[vm.camera.name for vm in vs] for vs in covering_many(views, overlapping)] == want
+
+
+def test_in_box_kernel_equals_the_numpy_reference():
+    from qg_dist.query.positions import ArrayPositions, in_box_reference
+
+    rng = np.random.default_rng(7)
+    pts = rng.integers(-4, 5, (5000, 3)).astype(np.float32) / 2  # many centres exactly on the box's faces
+    pts[::97] = np.nan
+    src = ArrayPositions(pts)
+    for lo, hi in [((-1, -1, -1), (1, 1, 1)), ((0, -2, 0.5), (0.5, 2, 0.5)), ((3, 3, 3), (-3, -3, -3))]:
+        got = src.in_box(np.array(lo), np.array(hi))
+        np.testing.assert_array_equal(got, in_box_reference(pts, lo, hi))
+        ids, p = src.in_box_positions(lo, hi)
+        np.testing.assert_array_equal(p, pts[got])
+    np.testing.assert_array_equal(ArrayPositions(pts.astype(np.float64)).in_box((-1, -1, -1), (1, 1, 1)),
+                                  in_box_reference(pts, (-1, -1, -1), (1, 1, 1)))
+
+
+def test_merge_votes_dense_and_sorted_paths_agree():
+    from qg_dist.query.lift import Votes, merge_votes
+
+    rng = np.random.default_rng(8)
+    parts = []
+    for _ in range(5):
+        ids = np.unique(rng.integers(0, 300, 120))
+        parts.append(Votes(ids, rng.integers(0, 9, len(ids)), rng.random(len(ids)) * 7))
+    dense = merge_votes(parts)  # ids below 300 over ~500 entries: the dense accumulators
+    far = merge_votes([Votes(p.ids + 10**12, p.inside, p.outside) for p in parts])  # the sort
+    np.testing.assert_array_equal(dense.ids + 10**12, far.ids)
+    np.testing.assert_array_equal(dense.inside, far.inside)
+    np.testing.assert_array_equal(dense.outside, far.outside)  # the same sums, the same order: bit for bit
+    ids = np.concatenate([p.ids for p in parts])
+    np.testing.assert_array_equal(dense.ids, np.unique(ids))
+
+
+def test_fusion_flag_table_and_sorted_set_give_the_same_result():
+    from qg_dist.query.fusion import fuse_views
+
+    rng = np.random.default_rng(9)
+    pos = rng.normal(0, 1, (2000, 3))
+    pos[1500:] += 30  # outliers some views bring
+    views = []
+    for _ in range(10):
+        ids = np.unique(np.concatenate([rng.choice(1500, 300), rng.choice(np.arange(1500, 2000), 20)]))
+        views.append(ids)
+    a = fuse_views([(v, pos[v]) for v in views])
+    b = fuse_views([(v + 10**12, pos[v]) for v in views])  # ids too sparse for a table
+    np.testing.assert_array_equal(a.ids + 10**12, b.ids)
+    assert a.kept_per_view == b.kept_per_view and len(a.ids) < 2000
+
+
+def test_float32_mean_distance_is_within_its_rounding_bound_of_float64():
+    from qg_dist.query.mean_distance import VoxelSummary, _weighted_mean_dist
+
+    rng = np.random.default_rng(10)
+    for offset in (0.0, 1e4):  # far from the origin too: the kernel works relative to the summary's voxel
+        f = rng.normal(0, 30, (20000, 3)) + offset
+        p = rng.normal(0, 60, (500, 3)) + offset
+        s = VoxelSummary.for_points(f)
+        s.add(f)
+        got = s.estimate(p)
+        want = _weighted_mean_dist(p, s.centres(), s.counts / s.n)  # the same voxels in float64
+        assert 0 < s.rounding < 1e-3 * np.median(want)
+        assert np.abs(got - want).max() <= s.rounding
+
+
+def test_boundary_band_on_the_mask_box_equals_the_band_on_the_whole_frame():
+    from qg_dist.query.lift import boundary_band
+
+    rng = np.random.default_rng(11)
+    for trial in range(20):
+        m = np.zeros((int(rng.integers(5, 40)), int(rng.integers(5, 40))), bool)
+        r, c = int(rng.integers(0, m.shape[0])), int(rng.integers(0, m.shape[1]))
+        m[r: r + int(rng.integers(1, 6)), c: c + int(rng.integers(1, 6))] = True  # near the edges too
+        band = int(rng.integers(1, 5))
+        want = ndimage.binary_dilation(m, np.ones((2 * band + 1,) * 2, bool)) & ~m  # Chebyshev band
+        np.testing.assert_array_equal(boundary_band(m, band), want)

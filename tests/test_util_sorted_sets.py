@@ -1,6 +1,7 @@
 """in_sorted (binary search) against np.isin, its reference."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -22,3 +23,53 @@ def test_in_sorted_on_large_sets():
     s = np.unique(rng.integers(0, 10**7, 200_000))
     v = rng.integers(0, 10**7, 5_000)
     assert np.array_equal(in_sorted(v, s), np.isin(v, s))
+
+
+from qg_dist.util.sorted_sets import IdTable, sorted_unique, union_sorted  # noqa: E402
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.lists(st.integers(0, 80), max_size=30), max_size=6), st.sampled_from([0, 10**12]))
+def test_union_sorted_equals_unique_of_the_concatenation(parts, offset):
+    # offset 0: ids dense enough for the flag table; 10**12: the merge of sorted runs
+    arrays = [np.asarray(p, np.int64) + offset for p in parts]
+    want = np.unique(np.concatenate(arrays)) if arrays else np.empty(0, np.int64)
+    got = union_sorted(arrays)
+    assert got.dtype == np.int64 and np.array_equal(got, want)
+    got_sorted_runs = union_sorted([np.unique(a) for a in arrays])
+    assert np.array_equal(got_sorted_runs, want)
+
+
+def test_sorted_unique_returns_a_sorted_set_itself_and_sorts_anything_else():
+    a = np.array([1, 4, 9], np.int64)
+    assert sorted_unique(a) is a
+    assert sorted_unique(np.array([4, 1, 4, 9])).tolist() == [1, 4, 9]
+    assert sorted_unique(np.array([2, 2])).tolist() == [2]
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.lists(st.integers(0, 60), max_size=20), min_size=1, max_size=5),
+       st.lists(st.integers(-3, 70), max_size=40), st.sampled_from([0, 10**10]))
+def test_id_table_lookup_equals_a_search_of_each_group(groups, values, offset):
+    # disjoint groups: each id goes to the first group that drew it
+    owner: dict[int, int] = {}
+    for g, ids in enumerate(groups):
+        for i in ids:
+            owner.setdefault(i, g)
+    disjoint = [np.array(sorted({i for i, o in owner.items() if o == g}), np.int64) + offset for g in range(len(groups))]
+    v = np.asarray(values, np.int64)
+    v = np.where(v >= 0, v + offset, v)
+    t = IdTable.of_groups(disjoint)
+    assert not (offset and t.dense and t.top >= 0)  # 10**10 ids over a few entries: the sorted array
+    want = np.array([owner.get(int(x) - offset, -1) if x >= 0 else -1 for x in v], np.int32)
+    assert np.array_equal(t.lookup(v), want)
+    flat = IdTable(np.concatenate(disjoint))
+    assert np.array_equal(flat.contains(v), want >= 0)
+
+
+def test_id_table_rejects_overlapping_groups_and_negative_ids():
+    with pytest.raises(ValueError, match="overlap"):
+        IdTable.of_groups([np.array([1, 2]), np.array([2, 3])])
+    with pytest.raises(ValueError, match="non-negative"):
+        IdTable(np.array([-1, 2]))
+    assert IdTable.of_groups([np.array([5, 5]), np.array([6])]).lookup(np.array([5, 6, 7])).tolist() == [0, 1, -1]

@@ -16,7 +16,7 @@ import numpy as np
 from qg_dist.query.lift import Votes
 from qg_dist.query.positions import as_positions
 from qg_dist.query.voxels import dilate as dilate_grid, fill_holes
-from qg_dist.util.sorted_sets import in_sorted
+from qg_dist.util.sorted_sets import in_sorted, sorted_unique, union_sorted
 
 
 def hull_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, resolution: int = 96, dilate: int = 1) -> np.ndarray:
@@ -219,7 +219,7 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
     if support not in ("column", "under"):
         raise ValueError(f"unknown support {support!r} (column, under)")
     positions = as_positions(positions)
-    core_ids = np.unique(core_ids)
+    core_ids = sorted_unique(core_ids)
     if len(core_ids) == 0:
         return core_ids
     core_pos = positions.take(core_ids).astype(np.float64)
@@ -239,12 +239,12 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
     add = cand[inside]
     if support_up is not None and support == "under":  # within the core's box: the candidates read above
         below = under_members(core_pos, cand_pos, support_up) & ~in_sorted(cand, votes.ids)
-        add = np.union1d(add, cand[below])
+        add = union_sorted([add, cand[below]])
     elif support_up is not None:
         up = np.asarray(support_up, np.float64) / max(float(np.linalg.norm(support_up)), 1e-12)
         depth = 3.0 * float(np.linalg.norm(hi - lo)) + margin
         below_lo, below_hi = np.minimum(lo, lo - depth * up), np.maximum(hi, hi - depth * up)
         col, col_pos = positions.in_box_positions(below_lo - margin, below_hi + margin)
-        add = np.union1d(add, col[support_members(core_pos, col_pos.astype(np.float64), up, margin=margin)])
+        add = union_sorted([add, col[support_members(core_pos, col_pos.astype(np.float64), up, margin=margin)]])
     add = add[~contradicted(add, votes)]
-    return np.union1d(core_ids, add)
+    return union_sorted([core_ids, add])

@@ -22,14 +22,16 @@ Cost: O(points x views) projections, vectorised per view; memory O(points + one 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from qg_dist.cameras.model import Camera
 from qg_dist.query.lift import boundary_band
 from qg_dist.render.project import Z_NEAR
-from qg_dist.util.sorted_sets import in_sorted
+from qg_dist.util.sorted_sets import IdTable, in_sorted, sorted_unique
 
 
 @dataclass
@@ -50,9 +52,31 @@ def view_mask(camera: Camera, mask: np.ndarray, band: int, against: float, insid
 def covering(views: list[ViewMask], core: np.ndarray, *, min_share: float = 0.02, min_count: int = 3) -> list[ViewMask]:
     """The views whose mask covers the instance ``core`` (ids): its Gaussians win pixels inside the mask, at
     least ``min_count`` of them or ``min_share`` of the core, whichever is fewer."""
-    core = np.unique(core)
+    core = sorted_unique(core)
     need = max(1, min(min_count, int(np.ceil(min_share * len(core)))))
     return [vm for vm in views if in_sorted(vm.inside, core).sum() >= need]
+
+
+def covering_many(views: list[ViewMask], cores: list[np.ndarray], *, min_share: float = 0.02,
+                  min_count: int = 3) -> list[list[ViewMask]]:
+    """``[covering(views, c) for c in cores]`` for disjoint cores (a category query's instances), in one
+    pass over each view's mask Gaussians: a table of which core each id is in, then a count per core per
+    view. Cost O(sum of the views' mask Gaussians + ids) instead of that per core."""
+    cores = [sorted_unique(c) for c in cores]
+    if len(cores) <= 1:
+        return [covering(views, c, min_share=min_share, min_count=min_count) for c in cores]
+    need = np.array([max(1, min(min_count, int(np.ceil(min_share * len(c))))) for c in cores])
+    try:
+        table = IdTable.of_groups(cores, expected_lookups=sum(len(vm.inside) for vm in views))
+    except ValueError:  # cores that share ids: one at a time
+        return [covering(views, c, min_share=min_share, min_count=min_count) for c in cores]
+    out: list[list[ViewMask]] = [[] for _ in cores]
+    for vm in views:
+        lab = table.lookup(vm.inside)
+        counts = np.bincount(lab[lab >= 0], minlength=len(cores))
+        for k in np.flatnonzero(counts >= need):
+            out[k].append(vm)
+    return out
 
 
 def project_pixels(points: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -67,9 +91,9 @@ def project_pixels(points: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndar
     return np.where(ok, u, 0).astype(np.int64), np.where(ok, v, 0).astype(np.int64), ok
 
 
-def consistency(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> np.ndarray:
+def consistency_reference(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> np.ndarray:
     """[n] float64 score s(x) of the Gaussians ``ids`` at centres ``points`` [n, 3] over the voting ``views``
-    (module docstring); NaN where no view votes."""
+    (module docstring); NaN where no view votes. Numpy, view by view: the reference of ``consistency``."""
     n = len(ids)
     seen = [in_sorted(ids, vm.visible) for vm in views]  # occlusion: who each view shows
     shown = np.any(seen, axis=0) if seen else np.zeros(n, bool)
@@ -81,6 +105,71 @@ def consistency(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> n
         hit = ok & vm.grown[j, i]
         vin += hit
         vout += (ok & ~hit) * vm.against
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return vin / (vin + vout)
+
+
+@nb.njit(cache=True, inline="always")
+def _member(sorted_ids, x):  # binary search: is x in sorted_ids (ascending, unique)
+    lo, hi = 0, sorted_ids.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if sorted_ids[mid] < x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo < sorted_ids.shape[0] and sorted_ids[lo] == x
+
+
+@nb.njit(parallel=True, cache=True)
+def _seen(ids, visible):  # [n] ids sorted -> bool [n]: which are in ``visible`` (sorted, unique)
+    out = np.empty(ids.shape[0], np.bool_)
+    for i in nb.prange(ids.shape[0]):
+        out[i] = _member(visible, ids[i])
+    return out
+
+
+@nb.njit(parallel=True, cache=True)
+def _vote(pts, ok, g, rot, trans, fx, fy, ppx, ppy, against, z_near, vin, vout):
+    # one view's in / out votes on the points allowed to vote (``ok``), added to vin / vout
+    h, w = g.shape
+    for i in nb.prange(pts.shape[0]):
+        if not ok[i]:
+            continue
+        x, y, z = float(pts[i, 0]), float(pts[i, 1]), float(pts[i, 2])
+        cz = rot[2, 0] * x + rot[2, 1] * y + rot[2, 2] * z + trans[2]
+        if not cz > z_near:
+            continue
+        cx = rot[0, 0] * x + rot[0, 1] * y + rot[0, 2] * z + trans[0]
+        cy = rot[1, 0] * x + rot[1, 1] * y + rot[1, 2] * z + trans[1]
+        u = math.floor(fx * cx / cz + ppx)
+        r = math.floor(fy * cy / cz + ppy)
+        if not (0 <= u < w and 0 <= r < h):
+            continue
+        if g[int(r), int(u)]:
+            vin[i] += 1.0
+        else:
+            vout[i] += against
+
+
+def consistency(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> np.ndarray:
+    """[n] float64 score s(x) of the Gaussians ``ids`` at centres ``points`` [n, 3] over the voting ``views``
+    (module docstring); NaN where no view votes. Numba kernels view by view, parallel over the points (the
+    same sums in the same order as ``consistency_reference``, which they are tested against). Cost
+    O(n views log visible)."""
+    n = len(ids)
+    if n == 0 or not views:
+        return np.full(n, np.nan)
+    ids = np.ascontiguousarray(ids, np.int64)
+    pts = np.ascontiguousarray(points).reshape(-1, 3)
+    seen = [_seen(ids, np.ascontiguousarray(vm.visible, np.int64)) for vm in views]  # occlusion
+    shown = np.logical_or.reduce(seen)
+    vin, vout = np.zeros(n), np.zeros(n)
+    for vm, vis in zip(views, seen):
+        cam = vm.camera
+        _vote(pts, vis | ~shown, np.ascontiguousarray(vm.grown, np.bool_), np.asarray(cam.R, np.float64),
+              np.asarray(cam.t, np.float64).reshape(3), float(cam.fx), float(cam.fy), float(cam.ppx),
+              float(cam.ppy), float(vm.against), float(Z_NEAR), vin, vout)
     with np.errstate(invalid="ignore", divide="ignore"):
         return vin / (vin + vout)
 

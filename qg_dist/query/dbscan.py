@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _find(parent, i):
     while parent[i] != i:
         parent[i] = parent[parent[i]]
@@ -114,7 +114,7 @@ def _within(pts, p0, p1, p2, j, eps2):
     return d0 * d0 + d1 * d1 + d2 * d2 <= eps2
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, nogil=True)
 def _count_by_cell(pts, ukeys, starts, ny, nz, eps2):
     """= _count_neighbours, a cell at a time: the 27 neighbour cells are looked up once per cell, not once
     per point (points are sorted by cell)."""
@@ -135,7 +135,7 @@ def _count_by_cell(pts, ukeys, starts, ny, nz, eps2):
     return counts
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _link_by_cell(pts, ukeys, starts, ny, nz, eps2, core):
     """= _link (the same labels), a cell at a time: neighbour cells looked up once per cell; a core pair is
     joined once (from its lower index: union is symmetric); a border point stops at its first core neighbour
@@ -176,7 +176,7 @@ def _link_by_cell(pts, ukeys, starts, ny, nz, eps2, core):
     return _labels(parent, border_of, core)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _labels(parent, border_of, core):
     n = parent.shape[0]
     labels = np.full(n, -1, np.int64)
@@ -215,8 +215,10 @@ def dbscan(points: np.ndarray, eps: float, min_samples: int, *, kernels: str = "
     cells = (idx[:, 0] * ny + idx[:, 1]) * nz + idx[:, 2]
     order = np.argsort(cells, kind="stable")
     pts_s, cells_s = np.ascontiguousarray(pts[order]), cells[order]
-    ukeys, starts = np.unique(cells_s, return_index=True)
-    starts = np.append(starts, n).astype(np.int64)
+    first = np.ones(n, bool)  # cells_s is sorted: a cell starts where its key changes (= np.unique)
+    first[1:] = cells_s[1:] != cells_s[:-1]
+    starts = np.append(np.flatnonzero(first), n).astype(np.int64)
+    ukeys = cells_s[first]
     if kernels == "cells":
         core = _count_by_cell(pts_s, ukeys, starts, ny, nz, eps * eps) >= min_samples
         if not core.any():  # no core point: all noise

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from qg_dist.query.mean_distance import VoxelSummary
-from qg_dist.util.sorted_sets import in_sorted
+from qg_dist.util.sorted_sets import dense_fits, in_sorted
 
 
 @dataclass
@@ -37,6 +37,11 @@ def fuse_views(views: list[tuple[np.ndarray, np.ndarray]], *, eta: float = 1.5, 
     f_ids: list[np.ndarray] = []
     f_pos: list[np.ndarray] = []
     seen = np.empty(0, np.int64)
+    tops = [int(np.max(ids)) for ids, _ in views if len(ids)]
+    flags = None  # F as a flag per id when the ids allow (util/sorted_sets.dense_fits), else sorted ids
+    if tops and min(int(np.min(ids)) for ids, _ in views if len(ids)) >= 0 \
+            and dense_fits(max(tops), sum(len(ids) for ids, _ in views)):
+        flags = np.zeros(max(tops) + 1, bool)
     summary: VoxelSummary | None = None
     res = FusionResult(np.empty(0, np.int64), np.empty((0, 3)))
     for ids, pos in views:
@@ -58,13 +63,15 @@ def fuse_views(views: list[tuple[np.ndarray, np.ndarray]], *, eta: float = 1.5, 
                 keep = np.zeros(len(ids), bool)
                 keep[np.argsort(d, kind="stable")[:min_keep]] = True
         res.kept_per_view.append(int(keep.sum()))
-        new = keep & ~in_sorted(ids, seen)
+        new = keep & ~(flags[ids] if flags is not None else in_sorted(ids, seen))
         if new.any():
             f_ids.append(ids[new])
             f_pos.append(pos[new])
             summary.add(pos[new])
-            # disjoint sorted runs: the stable sort merges them in linear time (= np.union1d)
-            seen = np.sort(np.concatenate([seen, np.sort(ids[new])]), kind="stable")
+            if flags is not None:
+                flags[ids[new]] = True
+            else:  # disjoint sorted runs: the stable sort merges them in linear time (= np.union1d)
+                seen = np.sort(np.concatenate([seen, np.sort(ids[new])]), kind="stable")
     if f_ids:
         ids = np.concatenate(f_ids)
         order = np.argsort(ids)

@@ -43,11 +43,12 @@ def kth_neighbour_distance(points: np.ndarray, queries: np.ndarray, k: int, *, p
     key = cell[:, 0] + dims[0] * (cell[:, 1] + dims[1] * cell[:, 2])
     order = np.argsort(key, kind="stable")
     sorted_pts = np.ascontiguousarray(pts[order])
-    start = np.searchsorted(key[order], np.arange(int(np.prod(dims)) + 1)).astype(np.int64)
+    start = np.zeros(int(np.prod(dims)) + 1, np.int64)  # points before each cell (= searchsorted of 0..cells)
+    np.cumsum(np.bincount(key, minlength=int(np.prod(dims))), out=start[1:])
     return _kth(sorted_pts, start, dims, lo, h, q, int(k))
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _kth(pts, start, dims, lo, h, q, k):
     m = q.shape[0]
     out = np.empty(m)

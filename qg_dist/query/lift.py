@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from qg_dist.util.sorted_sets import dense_fits
+
 
 @dataclass
 class Votes:
@@ -28,6 +30,13 @@ def boundary_band(mask: np.ndarray, band: int) -> np.ndarray:
     m = np.asarray(mask, bool)
     if band <= 0 or not m.any():
         return np.zeros_like(m)
+    rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+    r0, r1 = max(int(rows[0]) - band, 0), min(int(rows[-1]) + band + 1, m.shape[0])
+    c0, c1 = max(int(cols[0]) - band, 0), min(int(cols[-1]) + band + 1, m.shape[1])
+    if (r1 - r0) * (c1 - c0) < m.size:  # nothing grows beyond the mask's box and the band around it
+        out = np.zeros_like(m)
+        out[r0:r1, c0:c1] = boundary_band(m[r0:r1, c0:c1], band)
+        return out
     grown = m.copy()
     for _ in range(int(band)):  # one pixel per step, rows then columns: a square after band steps
         g = grown.copy()
@@ -88,9 +97,23 @@ def view_votes(max_id: np.ndarray, mask: np.ndarray, band: int = 0) -> Votes:
 
 
 def merge_votes(parts: list[Votes]) -> Votes:
-    """Sum votes over views (sparse)."""
+    """Sum votes over views (sparse ids; each part's ids unique). Dense accumulators indexed by id when the
+    ids allow (util/sorted_sets.dense_fits: many views of a scene up to ~10^6), else a sort of all ids; the
+    same sums either way (each id's terms added in view order)."""
+    parts = [p for p in parts if len(p.ids)]
     if not parts:
         return Votes(np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64))
+    top = max(int(p.ids[-1]) for p in parts)
+    if dense_fits(top, sum(len(p.ids) for p in parts)):
+        seen = np.zeros(top + 1, bool)
+        inside = np.zeros(top + 1)
+        outside = np.zeros(top + 1)
+        for p in parts:
+            seen[p.ids] = True
+            inside[p.ids] += p.inside
+            outside[p.ids] += p.outside
+        uniq = np.flatnonzero(seen)
+        return Votes(uniq, inside[uniq].astype(np.int64), outside[uniq])
     ids = np.concatenate([p.ids for p in parts])
     uniq, inv = np.unique(ids, return_inverse=True)
     inside = np.bincount(inv, weights=np.concatenate([p.inside for p in parts]), minlength=len(uniq))

@@ -13,6 +13,14 @@ B is tracked exactly as points arrive and is returned with every estimate. The g
 ``extent / resolution`` and doubles its edge whenever more than ``max_voxels`` voxels are occupied (the bound
 then grows by the distance each voxel's centre moved, still exact). Cost per estimate: O(|P| * voxels),
 memory O(voxels), independent of |F|.
+
+The estimate's sum runs in float32 (the square root is what the kernel waits on, and float32 gives twice the
+lanes per instruction: 3.9x faster on this machine's AVX-512) on coordinates taken relative to the summary's
+first voxel. Its rounding is bounded and added to ``bound``: with unit roundoff u = 2^-24, k voxels and
+coordinates within R of the origin, each distance is off by at most sqrt(3) u R twice (rounding the two
+points) plus 5 u of itself (differences, squares, sum, root), each weight and product by u, and a sum of k
+terms by (k - 1) u of the total, so |d_f32 - d_est| <= (k + 8) u d_est + 2 sqrt(3) u R: about 10^-4 of the
+distance at 4096 voxels, against B's ~10^-2. ``exact_mean_distance``, the reference, stays in float64.
 """
 
 from __future__ import annotations
@@ -22,14 +30,15 @@ import numpy as np
 
 
 @nb.njit(parallel=True, cache=True, fastmath={"reassoc", "contract"})
-def _weighted_mean_dist_soa(p, cx, cy, cz, weights):
-    # reassociating the sum lets it vectorise over the centres (3x faster; the order of a sum of k positive
-    # terms changes its value by ~k ulp, nothing beside the estimator's bound)
+def _weighted_mean_dist_soa(p, cx, cy, cz, weights, zero):
+    # in the precision of the inputs and ``zero`` (float64 for the reference, float32 for estimates: the module
+    # docstring bounds it); reassociating the sum lets it vectorise over the centres (3x faster; the order of a sum of k
+    # positive terms changes its value by ~k ulp, nothing beside the estimator's bound)
     m, k = p.shape[0], cx.shape[0]
     out = np.empty(m)
     for i in nb.prange(m):
         px, py, pz = p[i, 0], p[i, 1], p[i, 2]
-        s = 0.0
+        s = zero
         for j in range(k):
             dx = px - cx[j]
             dy = py - cy[j]
@@ -39,10 +48,13 @@ def _weighted_mean_dist_soa(p, cx, cy, cz, weights):
     return out
 
 
+U32 = 2.0 ** -24  # float32 unit roundoff
+
+
 def _weighted_mean_dist(p, centres, weights):  # p [m,3], centres [k,3], weights [k] (sum 1) -> [m]
     c = np.ascontiguousarray(np.asarray(centres, np.float64).T)
     return _weighted_mean_dist_soa(np.ascontiguousarray(p, np.float64), c[0], c[1], c[2],
-                                   np.ascontiguousarray(weights, np.float64))
+                                   np.ascontiguousarray(weights, np.float64), 0.0)
 
 
 def exact_mean_distance(p: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -63,6 +75,7 @@ class VoxelSummary:
         self.counts = np.empty(0, np.float64)  # [k]
         self.err_sum = 0.0  # sum over points of ||q - v(q)||
         self.n = 0
+        self.rounding = 0.0  # the last estimate's float32 rounding bound (module docstring)
 
     @classmethod
     def for_points(cls, pts: np.ndarray, *, resolution: int = 64, max_voxels: int = 4096) -> "VoxelSummary":
@@ -74,8 +87,9 @@ class VoxelSummary:
 
     @property
     def bound(self) -> float:
-        """B: the largest possible |estimate - exact| for any query point."""
-        return self.err_sum / self.n if self.n else 0.0
+        """The largest possible |estimate - exact| for the points of the last estimate: B (the voxels) plus
+        that estimate's float32 rounding (module docstring)."""
+        return (self.err_sum / self.n if self.n else 0.0) + self.rounding
 
     def add(self, pts: np.ndarray) -> None:
         pts = np.asarray(pts, np.float64)
@@ -110,7 +124,16 @@ class VoxelSummary:
         self._merge(new_keys, counts)
 
     def estimate(self, p: np.ndarray) -> np.ndarray:
-        """d_est for each row of p [m, 3]; |d_est - exact| <= self.bound."""
+        """d_est for each row of p [m, 3]; |d_est - exact| <= self.bound (which this call updates)."""
         if self.n == 0:
             raise ValueError("mean distance to an empty set")
-        return _weighted_mean_dist(np.ascontiguousarray(p, np.float64), self.centres(), self.counts / self.n)
+        origin = (self.keys[0] + 0.5) * self.cell
+        c = np.ascontiguousarray((self.centres() - origin).T, np.float32)
+        q = np.asarray(p, np.float64) - origin
+        d = _weighted_mean_dist_soa(np.ascontiguousarray(q, np.float32), c[0], c[1], c[2],
+                                    (self.counts / self.n).astype(np.float32), np.float32(0.0))
+        ok = np.isfinite(d)  # a NaN centre has a NaN estimate and no bound to give
+        if ok.any():
+            reach = max(float(np.abs(q[ok]).max()), float(np.abs(c).max()))
+            self.rounding = (len(c[0]) + 8) * U32 * float(d[ok].max()) + 2 * np.sqrt(3) * U32 * reach
+        return d

@@ -17,12 +17,12 @@ from qg_dist.cameras.up import up_from_cameras
 from qg_dist.config import QueryConfig
 from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, single_hdbscan
 from qg_dist.query.complete import complete_instance
-from qg_dist.query.consistency import consistent, covering
+from qg_dist.query.consistency import consistent, covering, covering_many
 from qg_dist.query.candidates import ViewCandidates
 from qg_dist.query.fusion import fuse_views
 from qg_dist.query.lift import Votes, merge_votes
 from qg_dist.query.positions import as_positions
-from qg_dist.util.sorted_sets import in_sorted
+from qg_dist.util.sorted_sets import IdTable, in_sorted, sorted_unique, union_sorted
 
 
 @dataclass
@@ -62,7 +62,7 @@ def _timed(t: dict, stage: str):
 
 
 def _union(sets: list[np.ndarray]) -> np.ndarray:
-    return np.unique(np.concatenate(sets)) if sets else np.empty(0, np.int64)
+    return union_sorted(sets)
 
 
 @dataclass
@@ -78,6 +78,10 @@ class Evidence:
     def showing(self, core: np.ndarray) -> list:
         """The views with a mask that show the instance ``core`` (consistency.covering)."""
         return covering(self.masks, core)
+
+    def showing_many(self, cores: list[np.ndarray]) -> list[list]:
+        """``[showing(c) for c in cores]`` for disjoint cores, in one pass over the views."""
+        return covering_many(self.masks, cores)
 
     def hull_for(self, core: np.ndarray, cfg, views: list | None = None) -> str:
         """The completion hull of instance ``core``: cfg.completion_hull, where ``auto`` is the oriented box
@@ -116,8 +120,8 @@ def lift(cands: list[ViewCandidates], purity: float, stages: dict) -> Evidence:
     stages["lift"] = raw
     if purity > 0 and len(raw):
         share = votes.inside / np.maximum(votes.inside + votes.outside, 1)
-        pure = votes.ids[share >= purity]
-        lifted = [p[np.isin(p, pure, assume_unique=True)] for p in lifted]
+        pure = IdTable(votes.ids[share >= purity], expected_lookups=sum(len(p) for p in lifted))
+        lifted = [p[pure.contains(p)] for p in lifted]
         stages["purity"] = _union(lifted)
     return Evidence(votes, lifted, len(with_mask), [c.view_mask() for c in views])
 
@@ -156,15 +160,17 @@ def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig)
     returns so few points unjudged, and a hull over them is a guess (three Gaussians of a 5-pixel mask, one
     of them far behind the object, boxed a third of a city)."""
     if not cfg.completion:
-        return [np.unique(c) for c in cores]
+        return [sorted_unique(c) for c in cores]
     out = []
     world_up = ev.up() if (cfg.completion_support or cfg.completion_under) else None  # once: the views' cameras
+    cores = [sorted_unique(c) for c in cores]
+    big = [c for c in cores if len(c) > cfg.min_samples]
+    shown = iter(ev.showing_many(big))  # once per core: the hull choice and the consistency of what it adds
     for c in cores:
-        c = np.unique(c)
         if len(c) <= cfg.min_samples:
             out.append(c)
             continue
-        views = ev.showing(c)  # once per core: the hull choice and the consistency of what it adds
+        views = next(shown)
         hull = ev.hull_for(c, cfg, views)
         if hull == "box":
             up, support = (world_up if cfg.completion_support else None), "column"
@@ -172,8 +178,8 @@ def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig)
             up, support = (world_up if cfg.completion_under else None), "under"
         full = complete_instance(positions, c, ev.votes, resolution=cfg.completion_resolution,
                                  dilate=cfg.completion_dilate, hull=hull, support_up=up, support=support)
-        added = np.setdiff1d(full, c, assume_unique=True)
-        out.append(np.union1d(c, ev.consistent(positions, added, c, cfg.consistency, views)))
+        added = full[~in_sorted(full, c)]  # = np.setdiff1d(full, c): both sorted, unique
+        out.append(union_sorted([c, ev.consistent(positions, added, c, cfg.consistency, views)]))
     return out
 
 
@@ -195,7 +201,8 @@ def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryCo
         if cores:
             stages["cluster"] = _union(cores)
     with _timed(t, "consistency"):
-        cores = [k for c in cores if len(k := ev.consistent(positions, c, c, cfg.consistency))]
+        shown = ev.showing_many(cores) if cfg.consistency > 0 else [None] * len(cores)
+        cores = [k for c, vs in zip(cores, shown) if len(k := ev.consistent(positions, c, c, cfg.consistency, vs))]
         if cores:
             stages["consistency"] = _union(cores)
     with _timed(t, "completion"):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
+import numba as nb
 import numpy as np
 
 
@@ -43,7 +44,10 @@ class ArrayPositions:
         return self.array[np.asarray(ids, np.int64)]
 
     def in_box(self, lo, hi) -> np.ndarray:
-        return np.flatnonzero(np.all((self.array >= lo) & (self.array <= hi), axis=1))
+        lo, hi = np.asarray(lo, np.float64).reshape(3), np.asarray(hi, np.float64).reshape(3)
+        if self.array.ndim != 2 or self.array.shape[1] != 3 or self.array.dtype.kind != "f":
+            return in_box_reference(self.array, lo, hi)
+        return np.flatnonzero(_box_mask(self.array, lo, hi))
 
     def in_box_positions(self, lo, hi) -> tuple[np.ndarray, np.ndarray]:
         ids = self.in_box(lo, hi)
@@ -53,6 +57,20 @@ class ArrayPositions:
         """A strided sample of at most ~max_n centres (bounds, view generation)."""
         step = max(1, len(self) // max_n)
         return np.asarray(self.array[::step])
+
+
+@nb.njit(parallel=True, cache=True)
+def _box_mask(pts, lo, hi):  # pts [N, 3] float -> bool [N]: lo <= p <= hi on every axis (NaN: outside)
+    out = np.empty(pts.shape[0], np.bool_)
+    for i in nb.prange(pts.shape[0]):
+        x, y, z = pts[i, 0], pts[i, 1], pts[i, 2]
+        out[i] = lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]
+    return out
+
+
+def in_box_reference(positions: np.ndarray, lo, hi) -> np.ndarray:
+    """Sorted ids of the centres in [lo, hi] (inclusive), in numpy: the reference of ``_box_mask``."""
+    return np.flatnonzero(np.all((positions >= lo) & (positions <= hi), axis=1))
 
 
 def as_positions(positions) -> Positions:

@@ -1,14 +1,37 @@
-"""Membership in a sorted id set by binary search.
+"""Set operations on Gaussian ids: membership by binary search, and dense tables where the ids allow.
 
 ``np.isin(a, b)`` sorts (or hashes) both arrays on every call: O((m + k) log(m + k)) for m queries into a set
 of k. When ``b`` is already sorted and unique — a view's visible Gaussians, a core's ids — binary search
 costs O(m log k) and touches nothing of ``b`` but the probed entries: ~100x less for a few thousand ids
 against a view's 10^5 visible Gaussians (what the consistency stage asks once per view and per query).
+
+Ids are non-negative (input vertex order), so a set can also be a table indexed by id: O(top) memory for
+the largest id ``top``, then O(1) per lookup with no sort at all. ``union_sorted`` and ``IdTable`` use one
+when ``top`` is at most ``DENSE_FACTOR`` times the entries involved: a query's candidates over 10^2 views of
+a 10^6 scene are millions of entries against a 1 MB table, while a few thousand ids of a 10^8 store keep the
+sparse path (a merge of sorted runs, never a hash). Either way the answer is the same sorted array.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+DENSE_FACTOR = 8  # a dense table when the largest id + 1 <= this many times the entries
+
+
+def dense_fits(top: int, entries: int) -> bool:
+    """Whether a table over ids 0..top is worth it for ``entries`` ids (module docstring)."""
+    return top + 1 <= DENSE_FACTOR * entries
+
+
+def sorted_unique(a: np.ndarray) -> np.ndarray:
+    """``np.unique(a)`` as int64, returning ``a`` itself when it is already strictly increasing (one O(n)
+    check instead of a sort: the stages hand each other sorted sets)."""
+    a = np.asarray(a, np.int64)
+    a = a if a.ndim == 1 else a.ravel()
+    if len(a) < 2 or bool(np.all(a[1:] > a[:-1])):
+        return a
+    return np.unique(a)
 
 
 def in_sorted(values: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
@@ -20,3 +43,76 @@ def in_sorted(values: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
     pos = np.searchsorted(sorted_set, values)
     np.minimum(pos, len(sorted_set) - 1, out=pos)
     return sorted_set[pos] == values
+
+
+def union_sorted(arrays: list[np.ndarray]) -> np.ndarray:
+    """Sorted unique int64 union of arrays of non-negative ids; equal to ``np.unique(np.concatenate(arrays))``.
+    A flag per id up to the largest when that is dense enough (``dense_fits``), else sort the concatenation."""
+    parts = [np.asarray(a, np.int64).ravel() for a in arrays]
+    parts = [a for a in parts if len(a)]
+    if not parts:
+        return np.empty(0, np.int64)
+    entries = sum(len(a) for a in parts)
+    top = max(int(a.max()) for a in parts)
+    if len(parts) == 1:
+        return sorted_unique(parts[0])
+    if min(int(a.min()) for a in parts) < 0 or not dense_fits(top, entries):
+        # timsort finds the sorted runs (the usual input) and merges them; then drop repeats
+        out = np.sort(np.concatenate(parts), kind="stable")
+        keep = np.ones(len(out), bool)
+        keep[1:] = out[1:] != out[:-1]
+        return out[keep]
+    flag = np.zeros(top + 1, bool)
+    for a in parts:
+        flag[a] = True
+    return np.flatnonzero(flag)
+
+
+class IdTable:
+    """A fixed set of non-negative ids (or disjoint groups of them) for many lookups.
+
+    ``IdTable(ids)``: membership; ``IdTable.of_groups([g0, g1, ...])``: which group each id is in (groups
+    disjoint). Dense (a table indexed by id, ``dense_fits``) or sparse (one sorted array, binary search);
+    ``lookup`` gives the same answer either way: the group index, -1 for an id in no group."""
+
+    def __init__(self, ids: np.ndarray, expected_lookups: int = 0):
+        self._build([np.asarray(ids, np.int64).ravel()], expected_lookups)
+
+    @classmethod
+    def of_groups(cls, groups: list[np.ndarray], expected_lookups: int = 0) -> "IdTable":
+        t = cls.__new__(cls)
+        t._build([np.asarray(g, np.int64).ravel() for g in groups], expected_lookups)
+        return t
+
+    def _build(self, groups: list[np.ndarray], expected_lookups: int) -> None:
+        ids = np.concatenate(groups) if groups else np.empty(0, np.int64)
+        label = np.repeat(np.arange(len(groups), dtype=np.int32), [len(g) for g in groups])
+        if len(ids) and ids.min() < 0:
+            raise ValueError("ids must be non-negative")
+        order = np.argsort(ids, kind="stable")
+        ids, label = ids[order], label[order]
+        if len(ids) > 1 and np.any((ids[1:] == ids[:-1]) & (label[1:] != label[:-1])):
+            raise ValueError("groups overlap: an id is in two of them")
+        self.top = int(ids[-1]) if len(ids) else -1
+        self.dense = dense_fits(self.top, len(ids) + expected_lookups)
+        if self.dense:
+            self.table = np.full(self.top + 2, -1, np.int32)  # the last entry: every id beyond top
+            self.table[ids] = label
+        else:
+            keep = np.ones(len(ids), bool)
+            keep[1:] = ids[1:] != ids[:-1]
+            self.ids, self.labels = ids[keep], label[keep]
+
+    def lookup(self, values: np.ndarray) -> np.ndarray:
+        """int32 [m]: the group of each of ``values`` (0 for a plain set), -1 where it is in none."""
+        v = np.asarray(values, np.int64)
+        if self.dense:
+            return self.table[np.clip(v, -1, self.top + 1)]  # -1 reads the last entry too: in none
+        if len(self.ids) == 0:
+            return np.full(v.shape, -1, np.int32)
+        pos = np.minimum(np.searchsorted(self.ids, v), len(self.ids) - 1)
+        return np.where(self.ids[pos] == v, self.labels[pos], -1).astype(np.int32)
+
+    def contains(self, values: np.ndarray) -> np.ndarray:
+        """bool [m]: which of ``values`` are in the set (in any group)."""
+        return self.lookup(values) >= 0
