@@ -21,3 +21,11 @@ def machine() -> str:
 def load() -> str:
     """The load averages over 1, 5 and 15 minutes, '5.1/5.7/5.4' (the machine may be shared)."""
     return "/".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def report(text: str, md: str | None) -> None:
+    """Print a benchmark's markdown report and append it to ``md`` when given."""
+    print(text)
+    if md:
+        with open(md, "a") as f:
+            f.write(text + "\n")

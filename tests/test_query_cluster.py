@@ -128,3 +128,53 @@ def test_an_elongated_object_survives_phases_2_and_3_when_the_views_support_it()
 
     tight, _ = multi_stage(pts, ClusterParams.of(dataclasses.replace(q, phase2_select="tightest")), view_hits=hits)
     assert np.isin(obj, tight).mean() < 0.6  # what the issue measured on thin lamps
+
+
+def _lamp():
+    """A lamp DBSCAN cuts in two: a head (400 points) and a thin pole (101) whose top comes within eps of
+    the head's border points only, and a supported blob far away (120)."""
+    rng = np.random.default_rng(0)
+    head = rng.normal((0, 0, 2.3), 0.1, (400, 3))
+    t = np.linspace(0, 1.92, 100)
+    pole = np.c_[0.01 * rng.normal(size=100), 0.01 * rng.normal(size=100), t]
+    blob = rng.normal((3, 0, 2.3), 0.1, (120, 3))
+    return np.concatenate([head, pole, blob])
+
+
+def test_phase1_takes_a_thin_part_cut_off_at_its_joint_when_the_views_that_see_it_lift_it():
+    from qg_dist.query.cluster import ClusterParams, knn_scale, multi_stage
+    from qg_dist.query.dbscan import dbscan
+
+    pts = _lamp()
+    p = ClusterParams.of()
+    labels = dbscan(pts, knn_scale(pts, p.knn_k, p.eps_quantile), p.min_samples)
+    assert len(set(labels[:400]) - {-1}) == 1 and len(set(labels[400:500]) - {-1}) == 1
+    assert labels[450] != labels[0]  # the precondition: the pole is a cluster of its own
+    head, pole, blob = np.arange(400), np.arange(400, 500), np.arange(500, 620)
+    # 8 views lift the head; 3 of them see the pole and lift it; 6 see the blob, 5 lift it (a second object)
+    hits = [head if v >= 3 else np.concatenate([head, pole]) for v in range(8)]
+    hits = [np.concatenate([h, blob]) if v < 5 else h for v, h in enumerate(hits)]
+    seen = [np.concatenate([head, pole, blob]) if v < 3 else np.concatenate([head, blob]) if v < 6 else head
+            for v in range(8)]
+    without, _ = multi_stage(pts, p, view_hits=hits)
+    with_seen, trace = multi_stage(pts, p, view_hits=hits, view_seen=seen)
+    assert np.isin(without, pole).sum() == 0  # 3 of 8 views: under the quorum, and cut off anyway
+    assert np.isin(with_seen, pole).sum() >= 95 and np.isin(with_seen, head).sum() >= 360
+    assert np.isin(with_seen, blob).sum() == 0  # supported, but not within eps: another object
+    off = ClusterParams(**{**p.__dict__, "visible_support": False})
+    assert np.array_equal(multi_stage(pts, off, view_hits=hits, view_seen=seen)[0], without)
+
+
+def test_support_by_visibility_needs_most_of_the_views_that_see_a_cluster_and_two_of_them():
+    from qg_dist.query.cluster import _supported
+
+    labels = np.repeat(np.arange(4), 10)
+    idx = [np.arange(10 * c, 10 * c + 10) for c in range(4)]
+    # cluster 0: the body, lifted by 8 views; 1: lifted by 3 of the 3 that see it; 2: by 2 of 6 (a blob);
+    # 3: by 1 of 1 (seen once: never corroborated)
+    hits = [np.concatenate([idx[0]] + ([idx[1]] if v < 3 else []) + ([idx[2]] if v < 2 else [])
+                           + ([idx[3]] if v == 0 else [])) for v in range(8)]
+    seen = [np.concatenate([idx[0]] + ([idx[1]] if v < 3 else []) + ([idx[2]] if v < 6 else [])
+                           + ([idx[3]] if v == 0 else [])) for v in range(8)]
+    assert _supported(labels, hits, 0.5, None).tolist() == [True, False, False, False]
+    assert _supported(labels, hits, 0.5, seen).tolist() == [True, True, False, False]

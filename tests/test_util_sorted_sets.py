@@ -73,3 +73,18 @@ def test_id_table_rejects_overlapping_groups_and_negative_ids():
     with pytest.raises(ValueError, match="non-negative"):
         IdTable(np.array([-1, 2]))
     assert IdTable.of_groups([np.array([5, 5]), np.array([6])]).lookup(np.array([5, 6, 7])).tolist() == [0, 1, -1]
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.integers(0, 300), max_size=40), st.lists(st.integers(-2, 320), max_size=60),
+       st.sampled_from([0, 10**11]))
+def test_id_table_numbering_gives_the_index_in_the_sorted_array(ids, values, offset):
+    s = np.unique(np.asarray(ids, np.int64)) + offset
+    v = np.asarray(values, np.int64)
+    v = np.where(v >= 0, v + offset, v)
+    got = IdTable.numbering(s, expected_lookups=len(v)).lookup(v)
+    pos = np.searchsorted(s, v)
+    found = (pos < len(s)) & (s[np.minimum(pos, max(len(s) - 1, 0))] == v) if len(s) else np.zeros(len(v), bool)
+    assert np.array_equal(got, np.where(found, pos, -1))
+    with pytest.raises(ValueError, match="sorted"):
+        IdTable.numbering(np.array([3, 1]))

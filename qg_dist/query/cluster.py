@@ -10,9 +10,18 @@ The paper leaves the sub-steps loose; here they are exactly:
   somewhere else in every view, so the structure it hits is lifted by one or two views, however many
   points it brings, while the object is lifted by most views (measured in BENCHMARKS.md against the
   paper's plain "largest").
+  With ``view_seen`` (per view, the indices of the points visible in it: they win a pixel), C1 then also
+  takes every *supported* cluster within eps1 of it, transitively. DBSCAN links clusters through core
+  points only, so a thin part whose joint holds too few points to be core (a lamp's pole under its head, a
+  sign's post under its plate) is cut off although its border points lie within eps1 of the rest.
+  Supported: lifted by >= quorum times the best cluster's views, or lifted in >= (1 + quorum) / 2 of the
+  views it is visible in and in at least two. A thin part wins pixels in fewer views than the body, but
+  where it is visible the mask covers it; a blob or another structure is visible in many views and lifted
+  in one or two (measured on the tuning regimes: parts 0.90-1.00, blobs 0.14-0.50).
 - **Phase 2.** DBSCAN(eps2 = split_factor * eps1, min_samples) on C1 splits it into sub-clusters. With
-  ``phase2 = "supported"`` (the default) and ``view_hits``, the sub-clusters lifted by fewer than
-  ``view_quorum`` times the best-supported one's views are dropped and C2 is the rest of C1 (its noise
+  ``phase2 = "supported"`` (the default) and ``view_hits``, the sub-clusters that are not supported
+  (lifted by fewer than ``view_quorum`` times the best-supported one's views, and with ``view_seen`` not
+  lifted in enough of the views they are visible in) are dropped and C2 is the rest of C1 (its noise
   points included): an object keeps every part the views show, however it is shaped, and what one or two
   views brought along goes. With ``phase2 = "tightest"`` (the paper's SelectTightest, the ablation): among
   sub-clusters holding at least ``min_sub_fraction`` of C1, the one with the smallest mean pairwise
@@ -54,6 +63,7 @@ class ClusterParams:
     strict_min_samples: int
     view_quorum: float
     phase2: str = "supported"
+    visible_support: bool = False
     sample: int = KNN_SAMPLE
     seed: int = SEED
 
@@ -63,7 +73,7 @@ class ClusterParams:
         return cls(knn_k=q.knn_k, eps_quantile=q.eps_quantile, min_samples=q.min_samples,
                    split_factor=q.split_factor, min_sub_fraction=q.min_sub_fraction,
                    strict_quantile=q.strict_quantile, strict_min_samples=q.strict_min_samples,
-                   view_quorum=q.view_quorum, phase2=q.phase2_select)
+                   view_quorum=q.view_quorum, phase2=q.phase2_select, visible_support=q.visible_support)
 
 
 @dataclass
@@ -111,6 +121,39 @@ def _largest(labels: np.ndarray, view_hits: list[np.ndarray] | None = None, quor
     return np.flatnonzero(labels == sizes.argmax())
 
 
+def _supported(labels: np.ndarray, view_hits: list[np.ndarray], quorum: float,
+               view_seen: list[np.ndarray] | None) -> np.ndarray:
+    """bool [clusters]: lifted by >= quorum * the best cluster's views, or (``view_seen``) lifted in >= 2 views
+    and in >= (1 + quorum) / 2 of the views it is visible in (module docstring)."""
+    lifted = _views_seen(labels, view_hits)
+    if len(lifted) == 0:
+        return np.zeros(0, bool)
+    ok = lifted >= quorum * lifted.max()
+    if view_seen is not None:
+        visible = np.maximum(_views_seen(labels, view_seen), lifted)  # lifted implies visible
+        ok |= (lifted >= 2) & (lifted >= 0.5 * (1.0 + quorum) * visible)
+    return ok
+
+
+def _join_touching(points: np.ndarray, labels: np.ndarray, chosen: np.ndarray, view_hits: list[np.ndarray],
+                   quorum: float, view_seen: list[np.ndarray], eps: float) -> np.ndarray:
+    """``chosen`` (indices of one cluster) and every supported cluster with a point within ``eps`` of it,
+    repeated until none is left (sorted indices)."""
+    supported = _supported(labels, view_hits, quorum, view_seen)
+    others = [np.flatnonzero(labels == c) for c in np.flatnonzero(supported) if not np.any(labels[chosen] == c)]
+    members = [chosen]
+    while others:  # one grid over the members per round; a chain of parts takes a round per link
+        cand = np.concatenate(others)
+        owner = np.repeat(np.arange(len(others)), [len(o) for o in others])
+        near = np.full(len(others), np.inf)
+        np.minimum.at(near, owner, kth_neighbour_distance(points[np.concatenate(members)], points[cand], 0))
+        if not (near <= eps).any():
+            break
+        members += [o for o, d in zip(others, near) if d <= eps]
+        others = [o for o, d in zip(others, near) if d > eps]
+    return np.sort(np.concatenate(members)) if len(members) > 1 else chosen
+
+
 def _views_seen(labels: np.ndarray, view_hits: list[np.ndarray]) -> np.ndarray:
     """[clusters] how many views lift at least one point of each cluster (labels: -1 noise)."""
     n = int(labels.max()) + 1 if len(labels) and labels.max() >= 0 else 0
@@ -128,13 +171,13 @@ def _sub_hits(view_hits: list[np.ndarray], members: np.ndarray, n: int) -> list[
     return [q[q >= 0] for q in (pos[h] for h in view_hits)]
 
 
-def _weak(labels: np.ndarray, view_hits: list[np.ndarray], quorum: float) -> np.ndarray:
-    """bool [n]: points of clusters lifted by fewer than ``quorum`` times the best cluster's views."""
-    seen = _views_seen(labels, view_hits)
-    if len(seen) == 0:
+def _weak(labels: np.ndarray, view_hits: list[np.ndarray], quorum: float,
+          view_seen: list[np.ndarray] | None = None) -> np.ndarray:
+    """bool [n]: points of the clusters that are not supported (``_supported``); noise is not weak."""
+    ok = _supported(labels, view_hits, quorum, view_seen)
+    if len(ok) == 0:
         return np.zeros(len(labels), bool)
-    weak = np.flatnonzero(seen < quorum * seen.max())
-    return np.isin(labels, weak)
+    return np.isin(labels, np.flatnonzero(~ok))
 
 
 def _tightest(points: np.ndarray, c1: np.ndarray, sub: np.ndarray, p: ClusterParams) -> np.ndarray:
@@ -150,7 +193,7 @@ def _tightest(points: np.ndarray, c1: np.ndarray, sub: np.ndarray, p: ClusterPar
 
 
 def _tighten(points: np.ndarray, c1: np.ndarray, eps1: float, p: ClusterParams, trace: ClusterTrace,
-             view_hits: list[np.ndarray] | None = None) -> np.ndarray:
+             view_hits: list[np.ndarray] | None = None, view_seen: list[np.ndarray] | None = None) -> np.ndarray:
     """Phases 2 and 3 on one phase-1 cluster (indices into points). With ``view_hits`` and ``p.phase2 ==
     "supported"`` both phases drop only the parts the views do not support (see ``multi_stage``); else
     phase 2 keeps the tightest sub-cluster and phase 3 the largest cluster."""
@@ -158,7 +201,8 @@ def _tighten(points: np.ndarray, c1: np.ndarray, eps1: float, p: ClusterParams, 
     trace.eps.append(p.split_factor * eps1)
     by_views = view_hits is not None and p.phase2 == "supported"
     if by_views:
-        c2 = c1[~_weak(sub, _sub_hits(view_hits, c1, len(points)), p.view_quorum)]
+        seen2 = _sub_hits(view_seen, c1, len(points)) if view_seen is not None else None
+        c2 = c1[~_weak(sub, _sub_hits(view_hits, c1, len(points)), p.view_quorum, seen2)]
     else:
         c2 = _tightest(points, c1, sub, p)
     trace.sizes.append(len(c2))
@@ -169,7 +213,8 @@ def _tighten(points: np.ndarray, c1: np.ndarray, eps1: float, p: ClusterParams, 
         return c2
     strict = dbscan(points[c2], eps3, p.strict_min_samples)
     if by_views:
-        c3 = c2[(strict >= 0) & ~_weak(strict, _sub_hits(view_hits, c2, len(points)), p.view_quorum)]
+        seen3 = _sub_hits(view_seen, c2, len(points)) if view_seen is not None else None
+        c3 = c2[(strict >= 0) & ~_weak(strict, _sub_hits(view_hits, c2, len(points)), p.view_quorum, seen3)]
     else:
         c3 = c2[_largest(strict)]
     if len(c3) == 0:
@@ -179,9 +224,12 @@ def _tighten(points: np.ndarray, c1: np.ndarray, eps1: float, p: ClusterParams, 
 
 
 def multi_stage(points: np.ndarray, params: ClusterParams | None = None, *,
-                view_hits: list[np.ndarray] | None = None) -> tuple[np.ndarray, ClusterTrace]:
+                view_hits: list[np.ndarray] | None = None,
+                view_seen: list[np.ndarray] | None = None) -> tuple[np.ndarray, ClusterTrace]:
     """Indices into ``points`` [n, 3] of the retrieved instance, and the per-phase trace.
-    ``view_hits``: per view, indices of the points it lifted (phase 1 then needs a view quorum).
+    ``view_hits``: per view, indices of the points it lifted (phase 1 then needs a view quorum);
+    ``view_seen``: per view (the same views), indices of the points visible in it (used with
+    ``params.visible_support``: the support of thin parts and phase 1's join, module docstring).
     ``params`` default: the QueryConfig defaults."""
     params = ClusterParams.of() if params is None else params
     trace = ClusterTrace()
@@ -192,11 +240,15 @@ def multi_stage(points: np.ndarray, params: ClusterParams | None = None, *,
     if eps1 <= 0:
         return np.arange(len(pts)), trace
     trace.eps.append(eps1)
-    c1 = _largest(dbscan(pts, eps1, params.min_samples), view_hits, params.view_quorum)
+    labels = dbscan(pts, eps1, params.min_samples)
+    c1 = _largest(labels, view_hits, params.view_quorum)
+    seen = view_seen if (params.visible_support and view_hits is not None) else None
+    if seen is not None and len(c1):
+        c1 = _join_touching(pts, labels, c1, view_hits, params.view_quorum, seen, eps1)
     trace.sizes.append(len(c1))
     if len(c1) == 0:
         return c1, trace
-    return _tighten(pts, c1, eps1, params, trace, view_hits), trace
+    return _tighten(pts, c1, eps1, params, trace, view_hits, seen), trace
 
 
 def multi_stage_all(points: np.ndarray, params: ClusterParams | None = None, *, min_size: int = 20,

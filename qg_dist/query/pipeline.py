@@ -134,8 +134,10 @@ def fuse(positions, lifted: list[np.ndarray], cfg: QueryConfig) -> np.ndarray:
                       max_voxels=cfg.max_voxels).ids
 
 
-def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryConfig, multi: bool) -> list[np.ndarray]:
-    """The instances' cores (ids) among the fused candidates: one for a query, every one for ``multi``."""
+def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryConfig, multi: bool,
+            visible: list[np.ndarray] | None = None) -> list[np.ndarray]:
+    """The instances' cores (ids) among the fused candidates: one for a query, every one for ``multi``.
+    ``visible``: per view of ``lifted``, the sorted ids it shows (cfg.visible_support)."""
     if len(fused) == 0:
         return []
     pts = positions.take(fused).astype(np.float64)
@@ -143,10 +145,13 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
         groups = multi_stage_all(pts, ClusterParams.of(cfg), min_size=cfg.multi_min_size,
                                  min_fraction=cfg.multi_min_fraction)
     elif cfg.cluster == "multi-stage":
-        hits = None
+        hits = seen = None
         if cfg.phase1_select == "views":
             hits = [np.searchsorted(fused, p[in_sorted(p, fused)]) for p in lifted]  # both sorted, unique
-        groups = [multi_stage(pts, ClusterParams.of(cfg), view_hits=hits)[0]]
+            if cfg.visible_support and visible is not None:
+                table = IdTable.numbering(fused, expected_lookups=sum(len(v) for v in visible))
+                seen = [np.sort(k[k >= 0]) for k in (table.lookup(v) for v in visible)]
+        groups = [multi_stage(pts, ClusterParams.of(cfg), view_hits=hits, view_seen=seen)[0]]
     elif cfg.cluster == "hdbscan":
         groups = [single_hdbscan(pts, min_cluster_size=cfg.hdbscan_min_cluster_size)]
     else:  # "none"
@@ -197,7 +202,7 @@ def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryCo
     with _timed(t, "fusion"):
         stages["fusion"] = fused = fuse(positions, ev.lifted, cfg)
     with _timed(t, "cluster"):
-        cores = cluster(positions, fused, ev.lifted, cfg, multi)
+        cores = cluster(positions, fused, ev.lifted, cfg, multi, [m.visible for m in ev.masks])
         if cores:
             stages["cluster"] = _union(cores)
     with _timed(t, "consistency"):

@@ -84,6 +84,28 @@ class IdTable:
         t._build([np.asarray(g, np.int64).ravel() for g in groups], expected_lookups)
         return t
 
+    @classmethod
+    def numbering(cls, sorted_ids: np.ndarray, expected_lookups: int = 0) -> "IdTable":
+        """Each of ``sorted_ids`` (sorted, unique) its own group, numbered by position: ``lookup`` gives an
+        id's index in the array (-1 when absent), = ``np.searchsorted`` where the id is present."""
+        ids = np.asarray(sorted_ids, np.int64).ravel()
+        t = cls.__new__(cls)
+        t._build_numbered(ids, expected_lookups)
+        return t
+
+    def _build_numbered(self, ids: np.ndarray, expected_lookups: int) -> None:
+        if len(ids) and ids[0] < 0:
+            raise ValueError("ids must be non-negative")
+        if len(ids) > 1 and not np.all(ids[1:] > ids[:-1]):
+            raise ValueError("numbering needs sorted, unique ids")
+        self.top = int(ids[-1]) if len(ids) else -1
+        self.dense = dense_fits(self.top, len(ids) + expected_lookups)
+        if self.dense:
+            self.table = np.full(self.top + 2, -1, np.int32)
+            self.table[ids] = np.arange(len(ids), dtype=np.int32)
+        else:
+            self.ids, self.labels = ids, np.arange(len(ids), dtype=np.int32)
+
     def _build(self, groups: list[np.ndarray], expected_lookups: int) -> None:
         ids = np.concatenate(groups) if groups else np.empty(0, np.int64)
         label = np.repeat(np.arange(len(groups), dtype=np.int32), [len(g) for g in groups])
