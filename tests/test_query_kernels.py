@@ -199,3 +199,27 @@ def test_boundary_band_on_the_mask_box_equals_the_band_on_the_whole_frame():
         band = int(rng.integers(1, 5))
         want = ndimage.binary_dilation(m, np.ones((2 * band + 1,) * 2, bool)) & ~m  # Chebyshev band
         np.testing.assert_array_equal(boundary_band(m, band), want)
+
+
+def test_reducer_kernels_edge_inputs():
+    from qg_dist.cameras.model import Camera
+    from qg_dist.query.consistency import consistency, view_mask
+    from qg_dist.query.lift import Votes, boundary_band, merge_votes
+    from qg_dist.query.positions import ArrayPositions
+
+    # unsorted votes take the sort, and give what np.unique gives
+    m = merge_votes([Votes(np.array([9, 2]), np.array([1, 2]), np.array([0.5, 1.0])),
+                     Votes(np.array([1, 9]), np.array([3, 4]), np.array([2.0, 0.0]))])
+    assert m.ids.tolist() == [1, 2, 9] and m.inside.tolist() == [3, 2, 5] and m.outside.tolist() == [2.0, 1.0, 0.5]
+    # a mask that is not the camera's size is refused, not voted on outside its frame
+    cam = Camera.look_at("c", (0, -6, 0), (0, 0, 0), width=64, height=48, fov_x_deg=60)
+    vm = view_mask(cam, np.ones((40, 64), bool), 1, 1.0, np.arange(3), np.arange(3))
+    with pytest.raises(ValueError, match="not the camera"):
+        consistency(np.arange(3), np.zeros((3, 3)), [vm])
+    # a band given as a float, box bounds given as scalars
+    mask = np.zeros((9, 9), bool)
+    mask[4, 4] = True
+    assert boundary_band(mask, 2.0).sum() == 24
+    pts = np.array([[0.0, 0, 0], [2, 0, 0], [0.5, 0.5, 0.5]], np.float32)
+    assert ArrayPositions(pts).in_box(0.0, 1.0).tolist() == [0, 2]
+    assert ArrayPositions(pts.astype(np.float16)).in_box(0.0, 1.0).tolist() == [0, 2]

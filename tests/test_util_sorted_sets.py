@@ -88,3 +88,11 @@ def test_id_table_numbering_gives_the_index_in_the_sorted_array(ids, values, off
     assert np.array_equal(got, np.where(found, pos, -1))
     with pytest.raises(ValueError, match="sorted"):
         IdTable.numbering(np.array([3, 1]))
+
+
+def test_dense_tables_stay_below_their_cap_whatever_the_entries():
+    from qg_dist.util.sorted_sets import DENSE_MAX, dense_fits
+
+    assert dense_fits(999_999, 10_000_000)  # a 10^6 scene under 10^2 views: a table
+    assert not dense_fits(DENSE_MAX, 10**9)  # a 10^7 store's ids: the sparse path however many entries
+    assert not dense_fits(10_000, 100)  # a few ids far apart: the sparse path

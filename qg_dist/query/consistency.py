@@ -131,7 +131,8 @@ def _seen(ids, visible):  # [n] ids sorted -> bool [n]: which are in ``visible``
 
 @nb.njit(parallel=True, cache=True)
 def _vote(pts, ok, g, rot, trans, fx, fy, ppx, ppy, against, z_near, vin, vout):
-    # one view's in / out votes on the points allowed to vote (``ok``), added to vin / vout
+    # one view's in / out votes on the points allowed to vote (``ok``), added to vin / vout; g: [H, W] of
+    # the camera (consistency checks it)
     h, w = g.shape
     for i in nb.prange(pts.shape[0]):
         if not ok[i]:
@@ -167,6 +168,8 @@ def consistency(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> n
     vin, vout = np.zeros(n), np.zeros(n)
     for vm, vis in zip(views, seen):
         cam = vm.camera
+        if vm.grown.shape != (cam.height, cam.width):
+            raise ValueError(f"view {cam.name}: mask {vm.grown.shape} is not the camera's {(cam.height, cam.width)}")
         _vote(pts, vis | ~shown, np.ascontiguousarray(vm.grown, np.bool_), np.asarray(cam.R, np.float64),
               np.asarray(cam.t, np.float64).reshape(3), float(cam.fx), float(cam.fy), float(cam.ppx),
               float(cam.ppy), float(vm.against), float(Z_NEAR), vin, vout)

@@ -28,6 +28,7 @@ def boundary_band(mask: np.ndarray, band: int) -> np.ndarray:
     """[H, W] bool: the pixels outside ``mask`` within ``band`` pixels of it (Chebyshev distance: the mask
     dilated by a (2 band + 1)^2 square, minus the mask). Cost O(band * pixels)."""
     m = np.asarray(mask, bool)
+    band = int(band)
     if band <= 0 or not m.any():
         return np.zeros_like(m)
     rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
@@ -103,8 +104,8 @@ def merge_votes(parts: list[Votes]) -> Votes:
     parts = [p for p in parts if len(p.ids)]
     if not parts:
         return Votes(np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64))
-    top = max(int(p.ids[-1]) for p in parts)
-    if dense_fits(top, sum(len(p.ids) for p in parts)):
+    top = max(int(p.ids.max()) for p in parts)
+    if min(int(p.ids.min()) for p in parts) >= 0 and dense_fits(top, sum(len(p.ids) for p in parts)):
         seen = np.zeros(top + 1, bool)
         inside = np.zeros(top + 1)
         outside = np.zeros(top + 1)

@@ -132,6 +132,7 @@ class VoxelSummary:
         q = np.asarray(p, np.float64) - origin
         d = _weighted_mean_dist_soa(np.ascontiguousarray(q, np.float32), c[0], c[1], c[2],
                                     (self.counts / self.n).astype(np.float32), np.float32(0.0))
+        self.rounding = 0.0
         ok = np.isfinite(d)  # a NaN centre has a NaN estimate and no bound to give
         if ok.any():
             reach = max(float(np.abs(q[ok]).max()), float(np.abs(c).max()))

@@ -44,9 +44,11 @@ class ArrayPositions:
         return self.array[np.asarray(ids, np.int64)]
 
     def in_box(self, lo, hi) -> np.ndarray:
-        lo, hi = np.asarray(lo, np.float64).reshape(3), np.asarray(hi, np.float64).reshape(3)
-        if self.array.ndim != 2 or self.array.shape[1] != 3 or self.array.dtype.kind != "f":
-            return in_box_reference(self.array, lo, hi)
+        lo = np.ascontiguousarray(np.broadcast_to(np.asarray(lo, np.float64), 3))
+        hi = np.ascontiguousarray(np.broadcast_to(np.asarray(hi, np.float64), 3))
+        a = self.array
+        if a.ndim != 2 or a.shape[1] != 3 or a.dtype not in (np.float32, np.float64):
+            return in_box_reference(a, lo, hi)
         return np.flatnonzero(_box_mask(self.array, lo, hi))
 
     def in_box_positions(self, lo, hi) -> tuple[np.ndarray, np.ndarray]:

@@ -9,19 +9,23 @@ Ids are non-negative (input vertex order), so a set can also be a table indexed 
 the largest id ``top``, then O(1) per lookup with no sort at all. ``union_sorted`` and ``IdTable`` use one
 when ``top`` is at most ``DENSE_FACTOR`` times the entries involved: a query's candidates over 10^2 views of
 a 10^6 scene are millions of entries against a 1 MB table, while a few thousand ids of a 10^8 store keep the
-sparse path (a merge of sorted runs, never a hash). Either way the answer is the same sorted array.
+sparse path (a merge of sorted runs, never a hash), and so does any scene beyond ``DENSE_MAX`` ids, whose
+tables would cost the driver memory its tile budget does not allow for. Either way the answer is the same
+sorted array.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-DENSE_FACTOR = 8  # a dense table when the largest id + 1 <= this many times the entries
+DENSE_FACTOR = 8  # a dense table when the largest id + 1 <= this many times the entries ...
+DENSE_MAX = 1 << 22  # ... and at most this many ids: a table's memory stays bounded (the merge of votes holds
+# three float64 accumulators: 100 MB at this cap), so a query on a 10^7-10^8 store keeps the sparse paths
 
 
 def dense_fits(top: int, entries: int) -> bool:
     """Whether a table over ids 0..top is worth it for ``entries`` ids (module docstring)."""
-    return top + 1 <= DENSE_FACTOR * entries
+    return top + 1 <= min(DENSE_FACTOR * entries, DENSE_MAX)
 
 
 def sorted_unique(a: np.ndarray) -> np.ndarray:
