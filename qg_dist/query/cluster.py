@@ -140,7 +140,7 @@ def _join_touching(points: np.ndarray, labels: np.ndarray, chosen: np.ndarray, v
     """``chosen`` (indices of one cluster) and every supported cluster with a point within ``eps`` of it,
     repeated until none is left (sorted indices)."""
     supported = _supported(labels, view_hits, quorum, view_seen)
-    others = [np.flatnonzero(labels == c) for c in np.flatnonzero(supported) if not np.any(labels[chosen] == c)]
+    others = [np.flatnonzero(labels == c) for c in np.flatnonzero(supported) if c != labels[chosen[0]]]
     members = [chosen]
     while others:  # one grid over the members per round; a chain of parts takes a round per link
         cand = np.concatenate(others)

@@ -61,10 +61,6 @@ def _timed(t: dict, stage: str):
     t[stage] = t.get(stage, 0.0) + time.perf_counter() - t0
 
 
-def _union(sets: list[np.ndarray]) -> np.ndarray:
-    return union_sorted(sets)
-
-
 @dataclass
 class Evidence:
     """One query's lifted evidence over its views: the votes summed over views with a mask, per such view
@@ -116,20 +112,20 @@ def lift(cands: list[ViewCandidates], purity: float, stages: dict) -> Evidence:
     with_mask = [c.votes() for c in views]
     votes = merge_votes(with_mask)
     lifted = [vv.ids[vv.inside > 0] for vv in with_mask]
-    raw = _union(lifted)
+    raw = union_sorted(lifted)
     stages["lift"] = raw
     if purity > 0 and len(raw):
         share = votes.inside / np.maximum(votes.inside + votes.outside, 1)
         pure = IdTable(votes.ids[share >= purity], expected_lookups=sum(len(p) for p in lifted))
         lifted = [p[pure.contains(p)] for p in lifted]
-        stages["purity"] = _union(lifted)
+        stages["purity"] = union_sorted(lifted)
     return Evidence(votes, lifted, len(with_mask), [c.view_mask() for c in views])
 
 
 def fuse(positions, lifted: list[np.ndarray], cfg: QueryConfig) -> np.ndarray:
     """Temporal fusion over the views (or their union when off): sorted ids."""
     if not cfg.fusion:
-        return _union(lifted)
+        return union_sorted(lifted)
     return fuse_views([(p, positions.take(p)) for p in lifted], eta=cfg.eta, reject_cap=cfg.reject_cap,
                       max_voxels=cfg.max_voxels).ids
 
@@ -146,11 +142,15 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
                                  min_fraction=cfg.multi_min_fraction)
     elif cfg.cluster == "multi-stage":
         hits = seen = None
-        if cfg.phase1_select == "views":
-            hits = [np.searchsorted(fused, p[in_sorted(p, fused)]) for p in lifted]  # both sorted, unique
-            if cfg.visible_support and visible is not None:
-                table = IdTable.numbering(fused, expected_lookups=sum(len(v) for v in visible))
-                seen = [np.sort(k[k >= 0]) for k in (table.lookup(v) for v in visible)]
+        if cfg.phase1_select == "views":  # per view, the indices into fused of what it lifts (and shows)
+            shows = visible if (cfg.visible_support and visible is not None) else []
+            table = IdTable.numbering(fused, expected_lookups=sum(len(v) for v in [*lifted, *shows]))
+            def index(ids):  # sorted ids -> their sorted indices into fused (those not in it left out)
+                k = table.lookup(ids)
+                return k[k >= 0]
+
+            hits = [index(p) for p in lifted]
+            seen = [index(v) for v in shows] if shows else None
         groups = [multi_stage(pts, ClusterParams.of(cfg), view_hits=hits, view_seen=seen)[0]]
     elif cfg.cluster == "hdbscan":
         groups = [single_hdbscan(pts, min_cluster_size=cfg.hdbscan_min_cluster_size)]
@@ -204,16 +204,16 @@ def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryCo
     with _timed(t, "cluster"):
         cores = cluster(positions, fused, ev.lifted, cfg, multi, [m.visible for m in ev.masks])
         if cores:
-            stages["cluster"] = _union(cores)
+            stages["cluster"] = union_sorted(cores)
     with _timed(t, "consistency"):
         shown = ev.showing_many(cores) if cfg.consistency > 0 else [None] * len(cores)
         cores = [k for c, vs in zip(cores, shown) if len(k := ev.consistent(positions, c, c, cfg.consistency, vs))]
         if cores:
-            stages["consistency"] = _union(cores)
+            stages["consistency"] = union_sorted(cores)
     with _timed(t, "completion"):
         finals = complete(positions, cores, ev, cfg)
         if finals and cfg.completion:
-            stages["completion"] = _union(finals)
+            stages["completion"] = union_sorted(finals)
     scored = sorted(((_score(f, ev.votes), f) for f in finals), key=lambda sf: (-sf[0], -len(sf[1])))
     inst = [Instance3D(r, f, s) for r, (s, f) in enumerate(scored)]
     return QueryResult(text, inst, ev.views_used, [c.mask for c in cands], t, stages, [c.index for c in cands])

@@ -102,13 +102,7 @@ class IdTable:
             raise ValueError("ids must be non-negative")
         if len(ids) > 1 and not np.all(ids[1:] > ids[:-1]):
             raise ValueError("numbering needs sorted, unique ids")
-        self.top = int(ids[-1]) if len(ids) else -1
-        self.dense = dense_fits(self.top, len(ids) + expected_lookups)
-        if self.dense:
-            self.table = np.full(self.top + 2, -1, np.int32)
-            self.table[ids] = np.arange(len(ids), dtype=np.int32)
-        else:
-            self.ids, self.labels = ids, np.arange(len(ids), dtype=np.int32)
+        self._store(ids, np.arange(len(ids), dtype=np.int32), expected_lookups)
 
     def _build(self, groups: list[np.ndarray], expected_lookups: int) -> None:
         ids = np.concatenate(groups) if groups else np.empty(0, np.int64)
@@ -119,15 +113,19 @@ class IdTable:
         ids, label = ids[order], label[order]
         if len(ids) > 1 and np.any((ids[1:] == ids[:-1]) & (label[1:] != label[:-1])):
             raise ValueError("groups overlap: an id is in two of them")
+        keep = np.ones(len(ids), bool)
+        keep[1:] = ids[1:] != ids[:-1]
+        self._store(ids[keep], label[keep], expected_lookups)
+
+    def _store(self, ids: np.ndarray, labels: np.ndarray, expected_lookups: int) -> None:
+        """ids sorted, unique, non-negative; labels [len(ids)] int32: a table by id, or the sorted pair."""
         self.top = int(ids[-1]) if len(ids) else -1
         self.dense = dense_fits(self.top, len(ids) + expected_lookups)
         if self.dense:
             self.table = np.full(self.top + 2, -1, np.int32)  # the last entry: every id beyond top
-            self.table[ids] = label
+            self.table[ids] = labels
         else:
-            keep = np.ones(len(ids), bool)
-            keep[1:] = ids[1:] != ids[:-1]
-            self.ids, self.labels = ids[keep], label[keep]
+            self.ids, self.labels = ids, labels
 
     def lookup(self, values: np.ndarray) -> np.ndarray:
         """int32 [m]: the group of each of ``values`` (0 for a plain set), -1 where it is in none."""
