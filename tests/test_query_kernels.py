@@ -140,14 +140,21 @@ def test_in_box_kernel_equals_the_numpy_reference():
                                   in_box_reference(pts, (-1, -1, -1), (1, 1, 1)))
 
 
+def _vote_parts(seed: int, views: int, top: int, per_view: int, scale: float) -> list:
+    from qg_dist.query.lift import Votes
+
+    rng = np.random.default_rng(seed)
+    parts = []
+    for _ in range(views):
+        ids = np.unique(rng.integers(0, top, per_view))
+        parts.append(Votes(ids, rng.integers(0, 9, len(ids)), rng.random(len(ids)) * scale))
+    return parts
+
+
 def test_merge_votes_dense_and_sorted_paths_agree():
     from qg_dist.query.lift import Votes, merge_votes
 
-    rng = np.random.default_rng(8)
-    parts = []
-    for _ in range(5):
-        ids = np.unique(rng.integers(0, 300, 120))
-        parts.append(Votes(ids, rng.integers(0, 9, len(ids)), rng.random(len(ids)) * 7))
+    parts = _vote_parts(8, 5, 300, 120, 7.0)
     dense = merge_votes(parts)  # ids below 300 over ~500 entries: the dense accumulators
     far = merge_votes([Votes(p.ids + 10**12, p.inside, p.outside) for p in parts])  # the sort
     np.testing.assert_array_equal(dense.ids + 10**12, far.ids)
@@ -223,3 +230,108 @@ def test_reducer_kernels_edge_inputs():
     pts = np.array([[0.0, 0, 0], [2, 0, 0], [0.5, 0.5, 0.5]], np.float32)
     assert ArrayPositions(pts).in_box(0.0, 1.0).tolist() == [0, 2]
     assert ArrayPositions(pts.astype(np.float16)).in_box(0.0, 1.0).tolist() == [0, 2]
+
+
+def test_boundary_band_kernel_equals_its_reference_on_random_masks():
+    from qg_dist.query.lift import boundary_band, boundary_band_reference
+
+    rng = np.random.default_rng(12)
+    for trial in range(30):
+        m = rng.random((int(rng.integers(1, 50)), int(rng.integers(1, 50)))) < rng.uniform(0.001, 0.3)
+        band = int(rng.integers(1, 9))  # bands wider than the frame too
+        np.testing.assert_array_equal(boundary_band(m, band), boundary_band_reference(m, band))
+
+
+def test_seen_merge_equals_binary_search_and_unsorted_ids_score_alike():
+    from qg_dist.cameras.model import Camera
+    from qg_dist.query.consistency import _seen, consistency, consistency_reference, view_mask
+    from qg_dist.util.sorted_sets import in_sorted
+
+    rng = np.random.default_rng(13)
+    for n, m in [(1, 1), (10, 10**5), (10**4, 50), (20000, 20000), (9000, 0)]:
+        ids = np.unique(rng.integers(0, 40000, n))
+        vis = np.unique(rng.integers(0, 40000, m)) if m else np.zeros(0, np.int64)
+        np.testing.assert_array_equal(_seen(ids, vis), in_sorted(ids, vis))
+    cam = Camera.look_at("c", (0, -6, 1), (0, 0, 0), width=64, height=48, fov_x_deg=60)
+    mask = np.zeros((48, 64), bool)
+    mask[10:30, 20:40] = True
+    pts = rng.normal(size=(500, 3))
+    ids = rng.permutation(np.arange(1000, 1500))  # not sorted: scored in order, given back in theirs
+    vm = view_mask(cam, mask, 2, 0.5, np.arange(1000, 1200), np.arange(1000, 1500, 2))
+    np.testing.assert_array_equal(consistency(ids, pts, [vm]), consistency_reference(ids, pts, [vm]))
+
+
+def test_dense_vote_sums_add_each_id_in_view_order():
+    from qg_dist.query.lift import merge_votes
+
+    parts = _vote_parts(14, 12, 3000, 800, 3.0)
+    got = merge_votes(parts)
+    want_in, want_out = {}, {}
+    for p in parts:  # the plain accumulation, each id's terms in view order
+        for i, a, b in zip(p.ids.tolist(), p.inside.tolist(), p.outside.tolist()):
+            want_in[i] = want_in.get(i, 0) + a
+            want_out[i] = want_out.get(i, 0.0) + b
+    keys = sorted(want_in)
+    assert got.ids.tolist() == keys and got.inside.tolist() == [want_in[k] for k in keys]
+    assert got.outside.tolist() == [want_out[k] for k in keys]  # bit for bit
+
+
+def test_knn_buckets_and_radix_argsort_equal_their_references():
+    from qg_dist.query.knn import _bucket, bucket_reference
+    from qg_dist.util.radix import stable_argsort
+
+    rng = np.random.default_rng(15)
+    for n, top in [(5, 3), (5000, 2), (30000, 10**6), (20000, 2**43), (9000, 2**50)]:
+        k = rng.integers(0, top, n)
+        np.testing.assert_array_equal(stable_argsort(k), np.argsort(k, kind="stable"))
+    for n in (1, 300, 40000):
+        pts = rng.normal(size=(n, 3)) * [50, 20, 2]
+        lo, ext = pts.min(0), np.maximum(np.ptp(pts, 0), 1e-9)
+        h = float(np.cbrt(np.prod(ext) * 4 / n))
+        dims = (np.floor(ext / h) + 1).astype(np.int64)
+        for a, b in zip(_bucket(pts, lo, h, dims), bucket_reference(pts, lo, h, dims)):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_array_positions_take_equals_numpy_indexing():
+    from qg_dist.query.positions import ArrayPositions
+
+    rng = np.random.default_rng(16)
+    a = rng.random((50000, 3)).astype(np.float32)
+    src = ArrayPositions(a)
+    ids = rng.integers(0, 50000, 6000)
+    np.testing.assert_array_equal(src.take(ids), a[ids])
+    np.testing.assert_array_equal(src.take(-np.arange(1, 5001)), a[-np.arange(1, 5001)])  # numpy's wrap
+    with pytest.raises(IndexError):
+        src.take(np.full(5000, 50000))
+
+
+def test_bracketed_fusion_equals_estimating_every_candidate():
+    from qg_dist.query.fusion import fuse_views
+    from qg_dist.query.mean_distance import VoxelSummary
+
+    rng = np.random.default_rng(17)
+    for trial in range(6):
+        n = 60000
+        pos = np.concatenate([rng.normal(size=(n // 2, 3)) * rng.uniform(0.5, 30, 3),
+                              rng.normal(size=(n // 2, 3)) * rng.uniform(0.5, 30, 3) + rng.uniform(-200, 200, 3)])
+        views = []
+        for v in range(8):  # overlapping views, some reaching far: the cap and the median's band both occur
+            ids = np.unique(rng.integers(0, n if v % 3 else n // 2, int(rng.integers(2500, 9000))))
+            views.append((ids, pos[ids]))
+        eta = float(rng.choice([0.6, 1.0, 1.5]))
+        a = fuse_views(views, eta=eta, decide="bracket")
+        b = fuse_views(views, eta=eta, decide="estimate")
+        np.testing.assert_array_equal(a.ids, b.ids)
+        assert a.kept_per_view == b.kept_per_view
+        assert a.distance_bound >= b.distance_bound * (1 - 1e-9)
+    # the brackets hold the estimate, row by row
+    f = rng.normal(size=(30000, 3)) * [40, 10, 3]
+    s = VoxelSummary.for_points(f)
+    s.add(f)
+    p = rng.normal(size=(5000, 3)) * 80
+    lo, hi = s.bounds(p)
+    d = s.estimate(p)
+    assert (lo <= d).all() and (d <= hi).all()
+    with pytest.raises(ValueError, match="decide"):
+        fuse_views(views, decide="guess")

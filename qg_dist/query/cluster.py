@@ -44,6 +44,7 @@ import numpy as np
 from qg_dist.config import QueryConfig
 from qg_dist.query.dbscan import dbscan
 from qg_dist.query.knn import kth_neighbour_distance
+from qg_dist.util.threads import thread_map
 
 
 KNN_SAMPLE = 20000  # points sampled for a k-NN distance quantile
@@ -254,7 +255,7 @@ def multi_stage(points: np.ndarray, params: ClusterParams | None = None, *,
 def multi_stage_all(points: np.ndarray, params: ClusterParams | None = None, *, min_size: int = 20,
                     min_fraction: float = 0.02) -> list[np.ndarray]:
     """Multi-instance variant: every phase-1 cluster with >= max(min_size, min_fraction * n) points is
-    tightened on its own (phases 2-3); returned largest first."""
+    tightened on its own (phases 2-3; the clusters on threads, util/threads.py); returned largest first."""
     params = ClusterParams.of() if params is None else params
     pts = np.asarray(points, np.float64)
     if len(pts) <= params.min_samples:
@@ -268,9 +269,16 @@ def multi_stage_all(points: np.ndarray, params: ClusterParams | None = None, *, 
         return []
     sizes = np.bincount(valid)
     floor = max(min_size, min_fraction * len(pts))
-    out = [_tighten(pts, np.flatnonzero(labels == c), eps1, params, ClusterTrace())
-           for c in np.flatnonzero(sizes >= floor)]
+    members = _members(labels, np.flatnonzero(sizes >= floor))
+    out = thread_map(lambda c1: _tighten(pts, c1, eps1, params, ClusterTrace()), members, cost=len)
     return sorted(out, key=len, reverse=True)
+
+
+def _members(labels: np.ndarray, clusters: np.ndarray) -> list[np.ndarray]:
+    """``[np.flatnonzero(labels == c) for c in clusters]`` in one sort instead of a pass per cluster."""
+    order = np.argsort(labels, kind="stable")  # stable: each cluster's indices stay increasing
+    bounds = np.searchsorted(labels[order], np.stack([clusters, clusters + 1]))
+    return [order[a:b] for a, b in zip(bounds[0], bounds[1])]
 
 
 def single_hdbscan(points: np.ndarray, *, min_cluster_size: int = 20) -> np.ndarray:

@@ -66,7 +66,7 @@ def convex_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, margin: float 
                           verts.max(axis=0) + tol, tol)
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, nogil=True)
 def _inside_facets(pts, normals, offsets, lo, hi, tol):
     """bool [m]: the points on the inner side of every facet plane (n.x + d <= tol), each tested facet by
     facet until the first it is outside of, after its box test."""

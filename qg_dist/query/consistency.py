@@ -109,27 +109,34 @@ def consistency_reference(ids: np.ndarray, points: np.ndarray, views: list[ViewM
         return vin / (vin + vout)
 
 
-@nb.njit(cache=True, inline="always")
-def _member(sorted_ids, x):  # binary search: is x in sorted_ids (ascending, unique)
-    lo, hi = 0, sorted_ids.shape[0]
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if sorted_ids[mid] < x:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo < sorted_ids.shape[0] and sorted_ids[lo] == x
-
-
-@nb.njit(parallel=True, cache=True)
-def _seen(ids, visible):  # [n] ids sorted -> bool [n]: which are in ``visible`` (sorted, unique)
-    out = np.empty(ids.shape[0], np.bool_)
-    for i in nb.prange(ids.shape[0]):
-        out[i] = _member(visible, ids[i])
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _seen(ids, visible):  # [n] ids sorted ascending -> bool [n]: which are in ``visible`` (sorted, unique)
+    # a merge of the two sorted arrays, in blocks of ids (each block finds its start in ``visible`` by one
+    # binary search): O(n + visible) instead of O(n log visible) (= in_sorted, which it is tested against)
+    n, m = ids.shape[0], visible.shape[0]
+    out = np.zeros(n, np.bool_)
+    block = 4096
+    for b in nb.prange((n + block - 1) // block):
+        i, stop = b * block, min(n, (b + 1) * block)
+        lo, hi = 0, m
+        x = ids[i]
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if visible[mid] < x:
+                lo = mid + 1
+            else:
+                hi = mid
+        j = lo
+        while i < stop and j < m:
+            if visible[j] < ids[i]:
+                j += 1
+            else:
+                out[i] = visible[j] == ids[i]
+                i += 1
     return out
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, nogil=True)
 def _vote(pts, ok, g, rot, trans, fx, fy, ppx, ppy, against, z_near, vin, vout):
     # one view's in / out votes on the points allowed to vote (``ok``), added to vin / vout; g: [H, W] of
     # the camera (consistency checks it)
@@ -157,12 +164,17 @@ def consistency(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> n
     """[n] float64 score s(x) of the Gaussians ``ids`` at centres ``points`` [n, 3] over the voting ``views``
     (module docstring); NaN where no view votes. Numba kernels view by view, parallel over the points (the
     same sums in the same order as ``consistency_reference``, which they are tested against). Cost
-    O(n views log visible)."""
+    O(views (n + visible))."""
     n = len(ids)
     if n == 0 or not views:
         return np.full(n, np.nan)
     ids = np.ascontiguousarray(ids, np.int64)
     pts = np.ascontiguousarray(points).reshape(-1, 3)
+    if n > 1 and not bool(np.all(ids[1:] >= ids[:-1])):  # the merge needs sorted ids: score them in order
+        order = np.argsort(ids, kind="stable")
+        out = np.empty(n)
+        out[order] = consistency(ids[order], pts[order], views)
+        return out
     seen = [_seen(ids, np.ascontiguousarray(vm.visible, np.int64)) for vm in views]  # occlusion
     shown = np.logical_or.reduce(seen)
     vin, vout = np.zeros(n), np.zeros(n)

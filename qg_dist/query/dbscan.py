@@ -16,6 +16,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from qg_dist.util.radix import stable_argsort
+
 
 @nb.njit(cache=True, nogil=True)
 def _find(parent, i):
@@ -153,14 +155,19 @@ def _link_by_cell(pts, ukeys, starts, ny, nz, eps2, core):
         for i in range(starts[c], starts[c + 1]):
             p0, p1, p2 = pts[i, 0], pts[i, 1], pts[i, 2]
             if core[i]:
+                ri = _find(parent, i)  # i's root, kept current as i joins others
                 for k in range(27):
                     if ncore[hi[k]] == ncore[lo[k]]:
                         continue
                     for j in range(max(lo[k], i + 1), hi[k]):
                         if core[j] and _within(pts, p0, p1, p2, j, eps2):
-                            ri, rj = _find(parent, i), _find(parent, j)
-                            if ri != rj:
-                                parent[max(ri, rj)] = min(ri, rj)
+                            rj = _find(parent, j)
+                            if rj != ri:
+                                if ri < rj:
+                                    parent[rj] = ri
+                                else:
+                                    parent[ri] = rj
+                                    ri = rj
             else:
                 found = False
                 for k in range(27):
@@ -208,6 +215,25 @@ def dbscan(points: np.ndarray, eps: float, min_samples: int, *, kernels: str = "
         raise ValueError(f"need eps > 0 and min_samples >= 1, got {eps}, {min_samples}")
     if kernels not in ("cells", "points"):
         raise ValueError(f"unknown kernels {kernels!r} (cells, points)")
+    if kernels == "cells":
+        pts_s, cells_s, order, ukeys, starts, ny, nz = _grid(pts, float(eps))
+    else:
+        pts_s, cells_s, order, ukeys, starts, ny, nz = _grid_reference(pts, float(eps))
+    if kernels == "cells":
+        core = _count_by_cell(pts_s, ukeys, starts, ny, nz, eps * eps) >= min_samples
+        if not core.any():  # no core point: all noise
+            return np.full(n, -1, np.int64)
+        labels_s = _link_by_cell(pts_s, ukeys, starts, ny, nz, eps * eps, core)
+    else:
+        counts = _count_neighbours(pts_s, cells_s, ukeys, starts, ny, nz, eps * eps)
+        labels_s = _link(pts_s, cells_s, ukeys, starts, ny, nz, eps * eps, counts >= min_samples)
+    return _in_input_order(labels_s, order)
+
+
+def _grid_reference(pts: np.ndarray, eps: float):
+    """(points sorted by cell, their cell keys, the sort order, the occupied cells' keys, their starts
+    [cells + 1], ny, nz) of a grid of edge eps, in numpy: the reference of ``_grid``."""
+    n = len(pts)
     idx = np.floor((pts - pts.min(axis=0)) / eps).astype(np.int64) + 1  # +1: neighbours of cell 0 stay >= 0
     nx, ny, nz = (idx.max(axis=0) + 2).tolist()
     if float(nx) * ny * nz > 2**62:
@@ -218,19 +244,73 @@ def dbscan(points: np.ndarray, eps: float, min_samples: int, *, kernels: str = "
     first = np.ones(n, bool)  # cells_s is sorted: a cell starts where its key changes (= np.unique)
     first[1:] = cells_s[1:] != cells_s[:-1]
     starts = np.append(np.flatnonzero(first), n).astype(np.int64)
-    ukeys = cells_s[first]
-    if kernels == "cells":
-        core = _count_by_cell(pts_s, ukeys, starts, ny, nz, eps * eps) >= min_samples
-        if not core.any():  # no core point: all noise
-            return np.full(n, -1, np.int64)
-        labels_s = _link_by_cell(pts_s, ukeys, starts, ny, nz, eps * eps, core)
-    else:
-        counts = _count_neighbours(pts_s, cells_s, ukeys, starts, ny, nz, eps * eps)
-        labels_s = _link(pts_s, cells_s, ukeys, starts, ny, nz, eps * eps, counts >= min_samples)
+    return pts_s, cells_s, order, cells_s[first], starts, ny, nz
+
+
+def _grid(pts: np.ndarray, eps: float):
+    """= ``_grid_reference``: the keys in a numba pass, a radix sort, the gather and the cell starts in another."""
+    lo = pts.min(axis=0)
+    idx_max = np.floor((pts.max(axis=0) - lo) / eps).astype(np.int64) + 1
+    nx, ny, nz = (idx_max + 2).tolist()
+    if float(nx) * ny * nz > 2**62:
+        raise ValueError("eps is too small for the extent of the points (grid would overflow int64)")
+    cells = _cell_keys(pts, lo, eps, ny, nz)
+    order = stable_argsort(cells)
+    pts_s, cells_s, ukeys, starts = _sorted_cells(pts, cells, order)
+    return pts_s, cells_s, order, ukeys, starts, ny, nz
+
+
+@nb.njit(cache=True, nogil=True)
+def _cell_keys(pts, lo, eps, ny, nz):
+    n = pts.shape[0]
+    cells = np.empty(n, np.int64)
+    for i in range(n):  # the same float operations as the reference: floor((p - lo) / eps) + 1
+        x = np.int64(np.floor((pts[i, 0] - lo[0]) / eps)) + 1
+        y = np.int64(np.floor((pts[i, 1] - lo[1]) / eps)) + 1
+        z = np.int64(np.floor((pts[i, 2] - lo[2]) / eps)) + 1
+        cells[i] = (x * ny + y) * nz + z
+    return cells
+
+
+@nb.njit(cache=True, nogil=True)
+def _sorted_cells(pts, cells, order):
+    n = pts.shape[0]
+    pts_s = np.empty((n, 3))
+    cells_s = np.empty(n, np.int64)
+    m = 0
+    for k in range(n):
+        i = order[k]
+        pts_s[k, 0], pts_s[k, 1], pts_s[k, 2] = pts[i, 0], pts[i, 1], pts[i, 2]
+        cells_s[k] = cells[i]
+        if k == 0 or cells_s[k] != cells_s[k - 1]:
+            m += 1
+    ukeys = np.empty(m, np.int64)
+    starts = np.empty(m + 1, np.int64)
+    j = 0
+    for k in range(n):
+        if k == 0 or cells_s[k] != cells_s[k - 1]:
+            ukeys[j] = cells_s[k]
+            starts[j] = k
+            j += 1
+    starts[m] = n
+    return pts_s, cells_s, ukeys, starts
+
+
+@nb.njit(cache=True, nogil=True)
+def _in_input_order(labels_s, order):
+    """The labels of the sorted points back in input order, renumbered by first appearance there, so that
+    labels do not depend on the grid."""
+    n = labels_s.shape[0]
     labels = np.empty(n, np.int64)
-    labels[order] = labels_s
-    # renumber by first appearance in input order, so labels don't depend on the grid
-    uniq, first = np.unique(labels[labels >= 0], return_index=True)
-    remap = np.full(labels.max() + 2 if len(uniq) else 1, -1, np.int64)
-    remap[uniq[np.argsort(first)]] = np.arange(len(uniq))
-    return np.where(labels >= 0, remap[np.maximum(labels, 0)], -1)
+    for i in range(n):
+        labels[order[i]] = labels_s[i]
+    remap = np.full(n + 1, -1, np.int64)
+    k = 0
+    for i in range(n):
+        c = labels[i]
+        if c >= 0:
+            if remap[c] < 0:
+                remap[c] = k
+                k += 1
+            labels[i] = remap[c]
+    return labels

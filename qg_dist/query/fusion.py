@@ -4,6 +4,12 @@ Views are visited in order; F_0 = P_0 (the first non-empty view). For each p in 
 d(p) = mean_{q in F_{t-1}} ||x_p - x_q||, tau_t = eta * median_{p in P_t} d(p); p is kept when d(p) <= tau_t,
 but at most ``reject_cap`` of P_t is ever rejected (the closest are kept then); F_t = F_{t-1} U kept.
 d(p) comes from ``VoxelSummary`` (bounded error, see qg_dist/query/mean_distance.py).
+
+Most candidates are decided without their estimate: ``VoxelSummary.bounds`` brackets it at a fraction of
+its cost, the bracket of the median brackets tau_t, and only a candidate whose bracket straddles tau_t's
+needs its estimate (and, when some does, the candidates that can hold the median's rank, for tau_t itself).
+The keep decisions are those of the estimates themselves (``decide="estimate"``, the reference): a row's
+estimate does not depend on which other rows are estimated with it.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from qg_dist.query.mean_distance import VoxelSummary
+from qg_dist.util.radix import stable_argsort
 from qg_dist.util.sorted_sets import dense_fits, in_sorted
 
 
@@ -25,11 +32,55 @@ class FusionResult:
     distance_bound: float = 0.0  # largest error bound of the mean-distance estimates used
 
 
+BRACKET_MIN = 2048  # fewer candidates (or voxels) in a view: estimate them all
+
+
+def _estimated_keep(summary: VoxelSummary, pos: np.ndarray, eta: float, min_keep: int) -> tuple[np.ndarray, float]:
+    """keep [m] of one view by the estimates (the reference decision), and their error bound."""
+    d = summary.estimate(pos)
+    keep = d <= eta * np.median(d)
+    if keep.sum() < min_keep:  # never reject more than the cap: keep the closest
+        keep = np.zeros(len(pos), bool)
+        keep[np.argsort(d, kind="stable")[:min_keep]] = True
+    return keep, summary.bound
+
+
+def _bracketed_keep(summary: VoxelSummary, pos: np.ndarray, eta: float, min_keep: int) -> tuple[np.ndarray, float]:
+    """= ``_estimated_keep``, estimating only the candidates the brackets leave undecided (module docstring)."""
+    m = len(pos)
+    lo, hi = summary.bounds(pos)
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        return _estimated_keep(summary, pos, eta, min_keep)
+    tau_lo, tau_hi = eta * np.median(lo), eta * np.median(hi)  # the median is monotone: tau in [tau_lo, tau_hi]
+    keep = hi <= tau_lo
+    open_ = ~keep & (lo <= tau_hi)
+    if open_.any():
+        ranks = [m // 2] if m % 2 else [m // 2 - 1, m // 2]
+        part_lo, part_hi = np.partition(lo, ranks), np.partition(hi, ranks)
+        low, high = part_lo[ranks[0]], part_hi[ranks[-1]]  # every median rank's value is in [low, high]
+        below = int((hi < low).sum())
+        need = open_ | ((hi >= low) & (lo <= high))  # what can hold a median rank, and the undecided
+        at = np.flatnonzero(need)
+        d = summary.estimate(pos[at])
+        inner = (hi[at] >= low) & (lo[at] <= high)
+        mid = np.partition(d[inner], [r - below for r in ranks])[[r - below for r in ranks]]
+        tau = eta * np.mean(mid)  # = eta * np.median(d): the same arithmetic
+        keep[at[open_[at]]] = d[open_[at]] <= tau
+    if keep.sum() < min_keep:  # the cap ranks every candidate: estimate them all
+        return _estimated_keep(summary, pos, eta, min_keep)
+    # the bound of estimating every row (the reference's): B plus the rounding of estimates up to hi
+    return keep, summary.err_sum / summary.n + summary.bracket_rounding
+
+
 def fuse_views(views: list[tuple[np.ndarray, np.ndarray]], *, eta: float = 1.5, reject_cap: float = 0.5,
-               max_voxels: int = 4096, resolution: int = 64) -> FusionResult:
-    """``views``: per view (ids [m] int64 unique, positions [m, 3]) in visiting order.
+               max_voxels: int = 4096, resolution: int = 64, decide: str = "bracket") -> FusionResult:
+    """``views``: per view (ids [m] int64 unique, positions [m, 3]) in visiting order. ``decide``:
+    "bracket" (estimate only the candidates the brackets leave open) or "estimate" (every candidate: the
+    reference); the same result.
 
     Time O(sum_t |P_t| * max_voxels); memory O(|F| + max_voxels)."""
+    if decide not in ("bracket", "estimate"):
+        raise ValueError(f"unknown decide {decide!r} (bracket, estimate)")
     if not 0.0 <= reject_cap <= 1.0:
         raise ValueError(f"reject_cap must be in [0, 1], got {reject_cap}")
     if eta <= 0:
@@ -55,13 +106,10 @@ def fuse_views(views: list[tuple[np.ndarray, np.ndarray]], *, eta: float = 1.5, 
             summary = VoxelSummary.for_points(pos, resolution=resolution, max_voxels=max_voxels)
             keep = np.ones(len(ids), bool)
         else:
-            d = summary.estimate(pos)
-            res.distance_bound = max(res.distance_bound, summary.bound)
-            keep = d <= eta * np.median(d)
             min_keep = int(np.ceil((1.0 - reject_cap) * len(ids)))
-            if keep.sum() < min_keep:  # never reject more than the cap: keep the closest
-                keep = np.zeros(len(ids), bool)
-                keep[np.argsort(d, kind="stable")[:min_keep]] = True
+            bracket = decide == "bracket" and len(ids) >= BRACKET_MIN and len(summary.keys) >= 64
+            keep, bound = (_bracketed_keep if bracket else _estimated_keep)(summary, pos, eta, min_keep)
+            res.distance_bound = max(res.distance_bound, bound)
         res.kept_per_view.append(int(keep.sum()))
         new = keep & ~(flags[ids] if flags is not None else in_sorted(ids, seen))
         if new.any():
@@ -74,6 +122,6 @@ def fuse_views(views: list[tuple[np.ndarray, np.ndarray]], *, eta: float = 1.5, 
                 seen = np.sort(np.concatenate([seen, np.sort(ids[new])]), kind="stable")
     if f_ids:
         ids = np.concatenate(f_ids)
-        order = np.argsort(ids)
+        order = stable_argsort(ids) if ids.min() >= 0 else np.argsort(ids)  # unique ids: any sort is this one
         res.ids, res.positions = ids[order], np.concatenate(f_pos)[order]
     return res

@@ -39,13 +39,43 @@ def kth_neighbour_distance(points: np.ndarray, queries: np.ndarray, k: int, *, p
     while np.prod(np.floor(ext / h) + 1) > 8 * n + 64:
         h *= 1.5
     dims = (np.floor(ext / h) + 1).astype(np.int64)
+    sorted_pts, start = _bucket(pts, lo, float(h), dims)
+    return _kth(sorted_pts, start, dims, lo, h, q, int(k))
+
+
+def bucket_reference(pts: np.ndarray, lo: np.ndarray, h: float, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(points sorted by cell, stably; start [cells + 1]: the points before each cell) in numpy: the
+    reference of ``_bucket``."""
     cell = np.minimum(np.floor((pts - lo) / h).astype(np.int64), dims - 1)
     key = cell[:, 0] + dims[0] * (cell[:, 1] + dims[1] * cell[:, 2])
     order = np.argsort(key, kind="stable")
-    sorted_pts = np.ascontiguousarray(pts[order])
-    start = np.zeros(int(np.prod(dims)) + 1, np.int64)  # points before each cell (= searchsorted of 0..cells)
+    start = np.zeros(int(np.prod(dims)) + 1, np.int64)
     np.cumsum(np.bincount(key, minlength=int(np.prod(dims))), out=start[1:])
-    return _kth(sorted_pts, start, dims, lo, h, q, int(k))
+    return np.ascontiguousarray(pts[order]), start
+
+
+@njit(cache=True, nogil=True)
+def _bucket(pts, lo, h, dims):
+    """= bucket_reference: a counting sort by cell key (keys < cells <= 8 n + 64), two passes over the points."""
+    n = pts.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    key = np.empty(n, np.int64)
+    start = np.zeros(nx * ny * nz + 1, np.int64)
+    for i in range(n):
+        cx = min(int(math.floor((pts[i, 0] - lo[0]) / h)), nx - 1)
+        cy = min(int(math.floor((pts[i, 1] - lo[1]) / h)), ny - 1)
+        cz = min(int(math.floor((pts[i, 2] - lo[2]) / h)), nz - 1)
+        key[i] = cx + nx * (cy + ny * cz)
+        start[key[i] + 1] += 1
+    for c in range(nx * ny * nz):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    out = np.empty_like(pts)
+    for i in range(n):
+        j = fill[key[i]]
+        fill[key[i]] += 1
+        out[j, 0], out[j, 1], out[j, 2] = pts[i, 0], pts[i, 1], pts[i, 2]
+    return out, start
 
 
 @njit(parallel=True, cache=True, nogil=True)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from qg_dist.util.sorted_sets import dense_fits
@@ -26,7 +27,9 @@ class Votes:
 
 def boundary_band(mask: np.ndarray, band: int) -> np.ndarray:
     """[H, W] bool: the pixels outside ``mask`` within ``band`` pixels of it (Chebyshev distance: the mask
-    dilated by a (2 band + 1)^2 square, minus the mask). Cost O(band * pixels)."""
+    dilated by a (2 band + 1)^2 square, minus the mask). A numba kernel on the mask's box grown by the band
+    (nothing grows beyond it): running counts over rows, then columns, O(pixels of the box) whatever the
+    band; ``boundary_band_reference`` is the numpy reference."""
     m = np.asarray(mask, bool)
     band = int(band)
     if band <= 0 or not m.any():
@@ -34,12 +37,49 @@ def boundary_band(mask: np.ndarray, band: int) -> np.ndarray:
     rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
     r0, r1 = max(int(rows[0]) - band, 0), min(int(rows[-1]) + band + 1, m.shape[0])
     c0, c1 = max(int(cols[0]) - band, 0), min(int(cols[-1]) + band + 1, m.shape[1])
-    if (r1 - r0) * (c1 - c0) < m.size:  # nothing grows beyond the mask's box and the band around it
-        out = np.zeros_like(m)
-        out[r0:r1, c0:c1] = boundary_band(m[r0:r1, c0:c1], band)
-        return out
+    out = np.zeros_like(m)
+    crop = np.ascontiguousarray(m[r0:r1, c0:c1])
+    out[r0:r1, c0:c1] = _square_dilate(crop, band) & ~crop
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _square_dilate(m, band):
+    """m dilated by the (2 band + 1)^2 square (False outside): a window count along rows, then columns."""
+    h, w = m.shape
+    rowgrown = np.zeros((h, w), np.bool_)
+    for i in range(h):
+        count = 0  # True pixels in columns [j - band, j + band] of row i
+        for j in range(min(band, w)):
+            count += m[i, j]
+        for j in range(w):
+            if j + band < w:
+                count += m[i, j + band]
+            if j - band - 1 >= 0:
+                count -= m[i, j - band - 1]
+            rowgrown[i, j] = count > 0
+    out = np.zeros((h, w), np.bool_)
+    for j in range(w):
+        count = 0
+        for i in range(min(band, h)):
+            count += rowgrown[i, j]
+        for i in range(h):
+            if i + band < h:
+                count += rowgrown[i + band, j]
+            if i - band - 1 >= 0:
+                count -= rowgrown[i - band - 1, j]
+            out[i, j] = count > 0
+    return out
+
+
+def boundary_band_reference(mask: np.ndarray, band: int) -> np.ndarray:
+    """``boundary_band`` in numpy on the whole frame, one pixel per step: the reference."""
+    m = np.asarray(mask, bool)
+    band = int(band)
+    if band <= 0 or not m.any():
+        return np.zeros_like(m)
     grown = m.copy()
-    for _ in range(int(band)):  # one pixel per step, rows then columns: a square after band steps
+    for _ in range(band):  # one pixel per step, rows then columns: a square after band steps
         g = grown.copy()
         g[1:] |= grown[:-1]
         g[:-1] |= grown[1:]
@@ -97,6 +137,16 @@ def view_votes(max_id: np.ndarray, mask: np.ndarray, band: int = 0) -> Votes:
     return Votes(ids.astype(np.int64), inside, total - inside - near)
 
 
+@nb.njit(cache=True, nogil=True)
+def _accumulate(ids, inside, outside, seen, acc_in, acc_out):
+    """One view's votes added to tables indexed by id."""
+    for k in range(ids.shape[0]):
+        i = ids[k]
+        seen[i] = True
+        acc_in[i] += inside[k]
+        acc_out[i] += outside[k]
+
+
 def merge_votes(parts: list[Votes]) -> Votes:
     """Sum votes over views (sparse ids; each part's ids unique). Dense accumulators indexed by id when the
     ids allow (util/sorted_sets.dense_fits: many views of a scene up to ~10^6), else a sort of all ids; the
@@ -106,15 +156,12 @@ def merge_votes(parts: list[Votes]) -> Votes:
         return Votes(np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64))
     top = max(int(p.ids.max()) for p in parts)
     if min(int(p.ids.min()) for p in parts) >= 0 and dense_fits(top, sum(len(p.ids) for p in parts)):
-        seen = np.zeros(top + 1, bool)
-        inside = np.zeros(top + 1)
-        outside = np.zeros(top + 1)
-        for p in parts:
-            seen[p.ids] = True
-            inside[p.ids] += p.inside
-            outside[p.ids] += p.outside
+        seen, acc_in, acc_out = np.zeros(top + 1, bool), np.zeros(top + 1), np.zeros(top + 1)
+        for p in parts:  # each id's terms added in view order (= the numpy accumulation this replaced)
+            _accumulate(np.asarray(p.ids, np.int64), np.asarray(p.inside, np.float64),
+                        np.asarray(p.outside, np.float64), seen, acc_in, acc_out)
         uniq = np.flatnonzero(seen)
-        return Votes(uniq, inside[uniq].astype(np.int64), outside[uniq])
+        return Votes(uniq, acc_in[uniq].astype(np.int64), acc_out[uniq])
     ids = np.concatenate([p.ids for p in parts])
     uniq, inv = np.unique(ids, return_inverse=True)
     inside = np.bincount(inv, weights=np.concatenate([p.inside for p in parts]), minlength=len(uniq))

@@ -21,6 +21,15 @@ coordinates within R of the origin, each distance is off by at most sqrt(3) u R 
 points) plus 5 u of itself (differences, squares, sum, root), each weight and product by u, and a sum of k
 terms by (k - 1) u of the total, so |d_f32 - d_est| <= (k + 8) u d_est + 2 sqrt(3) u R: about 10^-4 of the
 distance at 4096 voxels, against B's ~10^-2. ``exact_mean_distance``, the reference, stays in float64.
+
+``bounds(p)`` brackets what ``estimate(p)`` returns, lo <= estimate <= hi for every row, at a fraction of its
+cost, so that fusion can decide most candidates without the estimate (qg_dist/query/fusion.py). The voxels
+are grouped ``GROUP``^3 to a group, each group replaced by its weighted centroid V: by convexity of
+||p - .||, sum_j n_j ||p - v_j|| >= N ||p - V|| (the lower bound), and with a = sum_j n_j ||v_j - V||,
+b = sum_j n_j ||v_j - V||^2 / 2 and r = max_j ||v_j - V||, the first-order terms cancel at the centroid, so
+sum_j n_j ||p - v_j|| <= N ||p - V|| + min(a, b / (||p - V|| - r)) (the Hessian of ||p - .|| is at most
+1 / distance; the second term only when ||p - V|| > r). Far groups, most of them, bound to ~r^2 / distance.
+Both sides are widened by the float32 rounding of this sum and of the estimate's (the bound above), doubled.
 """
 
 from __future__ import annotations
@@ -29,7 +38,7 @@ import numba as nb
 import numpy as np
 
 
-@nb.njit(parallel=True, cache=True, fastmath={"reassoc", "contract"})
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def _weighted_mean_dist_soa(p, cx, cy, cz, weights, zero):
     # in the precision of the inputs and ``zero`` (float64 for the reference, float32 for estimates: the module
     # docstring bounds it); reassociating the sum lets it vectorise over the centres (3x faster; the order of a sum of k
@@ -49,6 +58,31 @@ def _weighted_mean_dist_soa(p, cx, cy, cz, weights, zero):
 
 
 U32 = 2.0 ** -24  # float32 unit roundoff
+GROUP = 4  # voxels per axis in a group of ``bounds``
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath={"reassoc", "contract"})
+def _bracket_soa(p, gx, gy, gz, w, a, b, r):
+    # [m] (s, e): s = sum_G w_G ||p - V_G||, e = sum_G min(a_G, b_G / (||p - V_G|| - r_G)) (module docstring);
+    # float32 like the estimate; ``max(den, tiny)`` keeps it branch-free (a near group takes a_G)
+    m, k = p.shape[0], gx.shape[0]
+    s_out = np.empty(m)
+    e_out = np.empty(m)
+    tiny = np.float32(1e-30)
+    for i in nb.prange(m):
+        px, py, pz = p[i, 0], p[i, 1], p[i, 2]
+        s = np.float32(0.0)
+        e = np.float32(0.0)
+        for j in range(k):
+            dx = px - gx[j]
+            dy = py - gy[j]
+            dz = pz - gz[j]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            s += w[j] * d
+            e += min(a[j], b[j] / max(d - r[j], tiny))
+        s_out[i] = s
+        e_out[i] = e
+    return s_out, e_out
 
 
 def _weighted_mean_dist(p, centres, weights):  # p [m,3], centres [k,3], weights [k] (sum 1) -> [m]
@@ -76,6 +110,8 @@ class VoxelSummary:
         self.err_sum = 0.0  # sum over points of ||q - v(q)||
         self.n = 0
         self.rounding = 0.0  # the last estimate's float32 rounding bound (module docstring)
+        self._groups = None  # (n, arrays) of ``bounds``, for the summary of n points
+        self.bracket_rounding = 0.0  # ``rounding`` as estimating the last ``bounds`` rows would set it
 
     @classmethod
     def for_points(cls, pts: np.ndarray, *, resolution: int = 64, max_voxels: int = 4096) -> "VoxelSummary":
@@ -104,14 +140,28 @@ class VoxelSummary:
 
     def _merge(self, keys: np.ndarray, counts: np.ndarray) -> None:
         allk = np.concatenate([self.keys, keys])
-        allc = np.concatenate([self.counts, counts])
         # rows as one int64 each, x major: the same sorted order as np.unique(axis=0), ~10x faster
         lo = allk.min(axis=0)
         span = allk.max(axis=0) - lo + 1
         flat = ((allk[:, 0] - lo[0]) * span[1] + (allk[:, 1] - lo[1])) * span[2] + (allk[:, 2] - lo[2])
-        uniq, first, inv = np.unique(flat, return_index=True, return_inverse=True)
-        self.keys = allk[first]
-        self.counts = np.bincount(inv.ravel(), weights=allc, minlength=len(uniq))
+        old, new = flat[:len(self.keys)], flat[len(self.keys):]  # old: sorted unique (the held voxels)
+        nk, first, inv = np.unique(new, return_index=True, return_inverse=True)
+        nc = np.bincount(inv.ravel(), weights=counts, minlength=len(nk))
+        at = np.searchsorted(old, nk)
+        held = at < len(old)
+        held[held] = old[at[held]] == nk[held]
+        merged = self.counts.copy()
+        np.add.at(merged, at[held], nc[held])  # a held voxel's count plus the new ones (integers: exact)
+        fresh = ~held
+        slots = at[fresh] + np.arange(fresh.sum())  # where the new voxels go in the merged sorted order
+        total = len(old) + int(fresh.sum())
+        is_new = np.zeros(total, bool)
+        is_new[slots] = True
+        out_k = np.empty((total, 3), np.int64)
+        out_c = np.empty(total)
+        out_k[~is_new], out_c[~is_new] = self.keys, merged
+        out_k[is_new], out_c[is_new] = keys[first[fresh]], nc[fresh]
+        self.keys, self.counts = out_k, out_c
 
     def _coarsen(self) -> None:
         old_centres = self.centres()
@@ -123,11 +173,62 @@ class VoxelSummary:
         self.keys, self.counts = np.empty((0, 3), np.int64), np.empty(0, np.float64)
         self._merge(new_keys, counts)
 
+    def _origin(self) -> np.ndarray:
+        return (self.keys[0] + 0.5) * self.cell
+
+    def _group_arrays(self):
+        """float32 SoA of the groups relative to the origin: (x, y, z, w, a, b, r), and the largest |coordinate|
+        of the voxel centres and the group centroids (module docstring)."""
+        if self._groups is not None and self._groups[0] == (self.n, len(self.keys), self.cell):
+            return self._groups[1]
+        origin = self._origin()
+        c = self.centres() - origin
+        flat = np.floor_divide(self.keys, GROUP)
+        lo = flat.min(axis=0)
+        span = flat.max(axis=0) - lo + 1
+        key = ((flat[:, 0] - lo[0]) * span[1] + (flat[:, 1] - lo[1])) * span[2] + (flat[:, 2] - lo[2])
+        _, inv = np.unique(key, return_inverse=True)
+        inv = inv.ravel()
+        g = int(inv.max()) + 1
+        cnt = np.bincount(inv, weights=self.counts, minlength=g)
+        cen = np.stack([np.bincount(inv, weights=self.counts * c[:, d], minlength=g) for d in range(3)], 1)
+        cen /= cnt[:, None]
+        dist = np.linalg.norm(c - cen[inv], axis=1)
+        a = np.bincount(inv, weights=self.counts * dist, minlength=g)
+        b = np.bincount(inv, weights=self.counts * dist * dist, minlength=g) / 2
+        r = np.zeros(g)
+        np.maximum.at(r, inv, dist)
+        f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
+        # rounded to float32 the group sums only grow; r rounded up keeps the second-order term a bound
+        arrays = (f32(cen[:, 0]), f32(cen[:, 1]), f32(cen[:, 2]), f32(cnt / self.n),
+                  f32(a / self.n * (1 + 4 * U32)), f32(b / self.n * (1 + 4 * U32)),
+                  np.nextafter(f32(r), np.float32(np.inf)), max(float(np.abs(c).max()), float(np.abs(cen).max())))
+        self._groups = ((self.n, len(self.keys), self.cell), arrays)
+        return arrays
+
+    def bounds(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) [m] float64 with lo <= ``estimate(p)`` <= hi row by row (module docstring): the groups'
+        sums, widened by twice the float32 rounding of theirs and the estimate's. Rows with a NaN
+        coordinate get NaN."""
+        if self.n == 0:
+            raise ValueError("mean distance to an empty set")
+        gx, gy, gz, w, a, b, r, reach_c = self._group_arrays()
+        q = np.asarray(p, np.float64) - self._origin()
+        s, e = _bracket_soa(np.ascontiguousarray(q, np.float32), gx, gy, gz, w, a, b, r)
+        reach = max(float(np.abs(q).max()) if len(q) else 0.0, reach_c)
+        ks, kf = len(gx), len(self.keys)
+        slack = 2.0 * ((ks + kf + 24) * U32 * (s + e) + 6 * np.sqrt(3) * U32 * reach)
+        lo, hi = s - slack, s + e + slack
+        top = float(np.nanmax(hi)) if len(hi) and not np.isnan(hi).all() else 0.0
+        # what ``rounding`` would be after estimating these rows (their estimates are at most hi)
+        self.bracket_rounding = (kf + 8) * U32 * top + 2 * np.sqrt(3) * U32 * reach
+        return lo, hi
+
     def estimate(self, p: np.ndarray) -> np.ndarray:
         """d_est for each row of p [m, 3]; |d_est - exact| <= self.bound (which this call updates)."""
         if self.n == 0:
             raise ValueError("mean distance to an empty set")
-        origin = (self.keys[0] + 0.5) * self.cell
+        origin = self._origin()
         c = np.ascontiguousarray((self.centres() - origin).T, np.float32)
         q = np.asarray(p, np.float64) - origin
         d = _weighted_mean_dist_soa(np.ascontiguousarray(q, np.float32), c[0], c[1], c[2],

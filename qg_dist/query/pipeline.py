@@ -23,6 +23,7 @@ from qg_dist.query.fusion import fuse_views
 from qg_dist.query.lift import Votes, merge_votes
 from qg_dist.query.positions import as_positions
 from qg_dist.util.sorted_sets import IdTable, in_sorted, sorted_unique, union_sorted
+from qg_dist.util.threads import thread_map
 
 
 @dataclass
@@ -48,10 +49,13 @@ class QueryResult:
 
 
 def _score(ids: np.ndarray, votes: Votes) -> float:
+    """The share of all mask pixels the Gaussians ``ids`` (sorted, unique) win."""
     total = votes.inside.sum()
     if total == 0:
         return 0.0
-    return float(votes.inside[np.isin(votes.ids, ids)].sum() / total)
+    at = np.searchsorted(votes.ids, ids)  # both sorted: the matched entries in votes order, as np.isin gives
+    at = at[at < len(votes.ids)]
+    return float(votes.inside[at[votes.ids[at] == ids[:len(at)]]].sum() / total)
 
 
 @contextlib.contextmanager
@@ -166,16 +170,16 @@ def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig)
     of them far behind the object, boxed a third of a city)."""
     if not cfg.completion:
         return [sorted_unique(c) for c in cores]
-    out = []
     world_up = ev.up() if (cfg.completion_support or cfg.completion_under) else None  # once: the views' cameras
     cores = [sorted_unique(c) for c in cores]
     big = [c for c in cores if len(c) > cfg.min_samples]
     shown = iter(ev.showing_many(big))  # once per core: the hull choice and the consistency of what it adds
-    for c in cores:
-        if len(c) <= cfg.min_samples:
-            out.append(c)
-            continue
-        views = next(shown)
+    jobs = [(c, next(shown) if len(c) > cfg.min_samples else None) for c in cores]
+
+    def one(job) -> np.ndarray:
+        c, views = job
+        if views is None:
+            return c
         hull = ev.hull_for(c, cfg, views)
         if hull == "box":
             up, support = (world_up if cfg.completion_support else None), "column"
@@ -184,8 +188,9 @@ def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig)
         full = complete_instance(positions, c, ev.votes, resolution=cfg.completion_resolution,
                                  dilate=cfg.completion_dilate, hull=hull, support_up=up, support=support)
         added = full[~in_sorted(full, c)]  # = np.setdiff1d(full, c): both sorted, unique
-        out.append(union_sorted([c, ev.consistent(positions, added, c, cfg.consistency, views)]))
-    return out
+        return union_sorted([c, ev.consistent(positions, added, c, cfg.consistency, views)])
+
+    return thread_map(one, jobs, cost=lambda job: len(job[0]))  # the instances side by side
 
 
 def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryConfig, *, multi: bool = False,
@@ -207,7 +212,9 @@ def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryCo
             stages["cluster"] = union_sorted(cores)
     with _timed(t, "consistency"):
         shown = ev.showing_many(cores) if cfg.consistency > 0 else [None] * len(cores)
-        cores = [k for c, vs in zip(cores, shown) if len(k := ev.consistent(positions, c, c, cfg.consistency, vs))]
+        kept = thread_map(lambda cv: ev.consistent(positions, cv[0], cv[0], cfg.consistency, cv[1]),
+                          list(zip(cores, shown)), cost=lambda cv: len(cv[0]))
+        cores = [k for k in kept if len(k)]
         if cores:
             stages["consistency"] = union_sorted(cores)
     with _timed(t, "completion"):

@@ -41,7 +41,14 @@ class ArrayPositions:
         return int(self.array.shape[0])
 
     def take(self, ids: np.ndarray) -> np.ndarray:
-        return self.array[np.asarray(ids, np.int64)]
+        ids = np.asarray(ids, np.int64)
+        a = self.array
+        if ids.ndim == 1 and len(ids) >= 4096 and a.ndim == 2 and a.shape[1] == 3 and a.flags.c_contiguous \
+                and a.dtype in (np.float32, np.float64):
+            out = _gather(a, ids)
+            if out is not None:
+                return out
+        return a[ids]  # numpy's indexing (and its IndexError for an id out of range)
 
     def in_box(self, lo, hi) -> np.ndarray:
         lo = np.ascontiguousarray(np.broadcast_to(np.asarray(lo, np.float64), 3))
@@ -61,7 +68,24 @@ class ArrayPositions:
         return np.asarray(self.array[::step])
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _gather_rows(a, ids, out):  # out[k] = a[ids[k]], ids within [0, len(a)) (checked by the caller)
+    for k in nb.prange(ids.shape[0]):
+        i = ids[k]
+        out[k, 0], out[k, 1], out[k, 2] = a[i, 0], a[i, 1], a[i, 2]
+
+
+def _gather(a: np.ndarray, ids: np.ndarray) -> np.ndarray | None:
+    """``a[ids]`` for rows of 3 (the fast path of ``take``: numpy's fancy indexing of [N, 3] rows is ~10x
+    slower), None when an id is out of range (numpy then raises, or wraps a negative id, as it does)."""
+    if ids.min() < 0 or ids.max() >= a.shape[0]:
+        return None
+    out = np.empty((len(ids), 3), a.dtype)
+    _gather_rows(a, ids, out)
+    return out
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
 def _box_mask(pts, lo, hi):  # pts [N, 3] float -> bool [N]: lo <= p <= hi on every axis (NaN: outside)
     out = np.empty(pts.shape[0], np.bool_)
     for i in nb.prange(pts.shape[0]):

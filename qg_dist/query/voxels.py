@@ -38,7 +38,7 @@ def fill_holes(grid: np.ndarray) -> np.ndarray:
     return ~_outside(g)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _outside(g):
     """bool grid: the False voxels reachable from the border through False voxels (6-connected)."""
     nx, ny, nz = g.shape

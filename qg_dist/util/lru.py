@@ -7,11 +7,15 @@
 Everything that keeps loaded data around goes through ``LRU``: the tile cache of a store (tiles and their
 render memo, centres, labels), the chunks of a store's id index, a tile actor's loaded tiles. A value
 larger than the whole budget is returned and not kept. ``SubsetMemo`` answers lookups of any subset of the
-last id set it was given (a query looks up all its candidates first, then subsets of them).
+last id set it was given (a query looks up all its candidates first, then subsets of them). Both may be
+shared by threads (a category query's instances run side by side, util/threads.py): the LRU's bookkeeping
+is under a lock (a load runs outside it: two threads missing the same key may both load it), and the memo
+swaps its ids and arrays as one value.
 """
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from typing import Any
@@ -38,6 +42,7 @@ class LRU:
         self._items: OrderedDict[Hashable, tuple[Any, int]] = OrderedDict()
         self.bytes = 0
         self.hits = self.misses = 0
+        self._lock = threading.Lock()
 
     def __len__(self) -> int:
         return len(self._items)
@@ -50,32 +55,35 @@ class LRU:
         return None if hit is None else hit[0]
 
     def get(self, key: Hashable, load: Callable[[], Any]) -> Any:
-        hit = self._items.get(key)
-        if hit is not None:
-            self._items.move_to_end(key)
-            self.hits += 1
-            return hit[0]
-        self.misses += 1
+        with self._lock:
+            hit = self._items.get(key)
+            if hit is not None:
+                self._items.move_to_end(key)
+                self.hits += 1
+                return hit[0]
+            self.misses += 1
         value = load()
         self.put(key, value)
         return value
 
     def put(self, key: Hashable, value: Any) -> None:
-        old = self._items.pop(key, None)
-        if old is not None:
-            self.bytes -= old[1]
         n = self.size(value)
-        if n > self.budget:
-            return
-        while self._items and self.bytes + n > self.budget:  # evict first: the budget always holds
-            _, (_, s) = self._items.popitem(last=False)
-            self.bytes -= s
-        self._items[key] = (value, n)
-        self.bytes += n
+        with self._lock:
+            old = self._items.pop(key, None)
+            if old is not None:
+                self.bytes -= old[1]
+            if n > self.budget:
+                return
+            while self._items and self.bytes + n > self.budget:  # evict first: the budget always holds
+                _, (_, s) = self._items.popitem(last=False)
+                self.bytes -= s
+            self._items[key] = (value, n)
+            self.bytes += n
 
     def clear(self) -> None:
-        self._items.clear()
-        self.bytes = 0
+        with self._lock:
+            self._items.clear()
+            self.bytes = 0
 
 
 class SubsetMemo:
@@ -87,17 +95,18 @@ class SubsetMemo:
 
     def __init__(self, budget_bytes: int):
         self.budget = int(budget_bytes)
-        self._ids: np.ndarray | None = None
-        self._arrays: tuple[np.ndarray, ...] = ()
+        self._held: tuple[np.ndarray, tuple[np.ndarray, ...]] | None = None  # (uniq, arrays): one value
 
     def put(self, uniq: np.ndarray, *arrays: np.ndarray) -> None:
         if 0 < len(uniq) and uniq.nbytes + sum(a.nbytes for a in arrays) <= self.budget:
-            self._ids, self._arrays = uniq, arrays
+            self._held = (uniq, arrays)
 
     def get(self, ids: np.ndarray) -> tuple[np.ndarray, ...] | None:
-        if self._ids is None or len(ids) == 0:
+        held = self._held
+        if held is None or len(ids) == 0:
             return None
-        k = np.minimum(np.searchsorted(self._ids, ids), len(self._ids) - 1)
-        if not np.array_equal(self._ids[k], ids):
+        uniq, arrays = held
+        k = np.minimum(np.searchsorted(uniq, ids), len(uniq) - 1)
+        if not np.array_equal(uniq[k], ids):
             return None
-        return tuple(a[k] for a in self._arrays)
+        return tuple(a[k] for a in arrays)
