@@ -83,6 +83,8 @@ class QueryConfig:
     view_quorum: float = _f(0.5, "views: a cluster competes when lifted by >= this share of the best-seen cluster's views",
                             ge=0.0, le=1.0)
     visible_support: bool = _f(True, "views: a (sub-)cluster lifted in >= (1 + view_quorum) / 2 of the views it is visible in (and in >= 2) is supported however few views see it (a thin part), and phase 1's cluster also takes the supported clusters within eps of it (a part DBSCAN cut off at a joint of non-core points: a lamp's pole under its head)")
+    mask_join: bool = _f(False, "views: phase 1's join also takes a supported cluster however far it is when the views that lift both put it in one connected component of their masks with the chosen cluster (a lamp's head and base, the pole between winning no pixel; off: it also takes what a segmenter leaks into in every view, a guitar's stand)")
+    hull_join: bool = _f(False, "views: phase 1's join also takes a supported cluster however far it is when it lies inside the masks of the views that show the chosen cluster (mask consistency >= 0.5 for (1 + view_quorum) / 2 of its points with evidence): a building's side that other views lift")
     knn_k: int = _f(8, "k of the k-NN distance that adapts the DBSCAN eps to the point density", ge=1)
     eps_quantile: float = _f(0.9, "phase 1: eps = this quantile of the k-NN distances", gt=0.0, le=1.0)
     min_samples: int = _f(9, "phase 1 and 2 DBSCAN min_samples (knn_k + 1: a point whose k-NN distance is <= eps is core)", ge=1)

@@ -1,6 +1,7 @@
 """Grid DBSCAN against scikit-learn, and the multi-stage clustering on scenes with known answers."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.cluster import DBSCAN
@@ -97,6 +98,11 @@ def test_multi_instance_returns_each_blob():
     assert len(found) == 3
     assert [len(f) for f in found] == sorted([len(f) for f in found], reverse=True)
     assert found[0].max() < 900 and 900 <= found[1].min() and found[1].max() < 1500
+    import qg_dist.util.threads as threads  # the clusters are tightened on threads: one thread, the same
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(threads, "workers", lambda: 1)
+        assert all(np.array_equal(a, b) for a, b in zip(multi_stage_all(pts), found))
 
 
 def test_hdbscan_baseline_and_degenerate_inputs():
@@ -178,3 +184,99 @@ def test_support_by_visibility_needs_most_of_the_views_that_see_a_cluster_and_tw
                            + ([idx[3]] if v == 0 else [])) for v in range(8)]
     assert _supported(labels, hits, 0.5, None).tolist() == [True, False, False, False]
     assert _supported(labels, hits, 0.5, seen).tolist() == [True, True, False, False]
+
+
+def test_mask_components_equal_the_flood_fill_reference():
+    from qg_dist.query.mask_parts import _components, components, components_reference
+
+    rng = np.random.default_rng(3)
+    for trial in range(25):
+        g = rng.random((int(rng.integers(1, 30)), int(rng.integers(1, 30)))) < rng.uniform(0.05, 0.6)
+        np.testing.assert_array_equal(_components(g), components_reference(g))
+        np.testing.assert_array_equal(components(g), components_reference(g))  # on the box: the same labels
+    diag = np.eye(4, dtype=bool)  # 8-connected: a diagonal is one component
+    assert components(diag).max() == 0 and components(np.zeros((3, 3), bool)).max() == -1
+
+
+def _split_lamp_views():
+    """A lamp whose pole no Gaussian of which won a pixel: a head (300 points, z ~ 4) and a base (150, z ~ 0.5)
+    3.5 m apart, and a second lamp's head 3 m to the side (200). Six cameras on an arc in front look at the
+    first lamp; the mask of the first lamp runs from its head to its base in every view (the pole is in the
+    mask), the second lamp is masked in the views that show it, as a component of its own."""
+    from qg_dist.cameras.model import Camera
+    from qg_dist.query.consistency import view_mask
+    from qg_dist.query.consistency import project_pixels
+
+    rng = np.random.default_rng(5)
+    head = rng.normal((0, 0, 4.0), 0.15, (300, 3))
+    base = rng.normal((0, 0, 0.5), 0.12, (150, 3))
+    other = rng.normal((3.0, 0, 4.0), 0.15, (200, 3))
+    pts = np.concatenate([head, base, other])
+    views = []
+    for k in range(6):
+        a = np.radians(40 + 20 * k)  # in front: the two lamps apart in every view
+        cam = Camera.look_at(f"c{k}", (12 * np.cos(a), 12 * np.sin(a), 2.2), (0, 0, 2.2), width=160, height=120,
+                             fov_x_deg=50)
+        mask = np.zeros((120, 160), bool)
+        u, v, ok = project_pixels(pts, cam)
+        for part in (np.arange(0, 450), np.arange(450, 650)):
+            uu, vv = u[part][ok[part]], v[part][ok[part]]
+            mask[max(vv.min() - 1, 0): vv.max() + 2, max(uu.min() - 1, 0): uu.max() + 2] = True  # a box per lamp
+        views.append(view_mask(cam, mask, 1, 1.0, np.arange(0), np.arange(0)))
+    return pts, views
+
+
+def test_phase1_joins_the_parts_the_masks_join_and_not_another_object():
+    from qg_dist.query.cluster import ClusterParams, knn_scale, multi_stage
+    from qg_dist.query.dbscan import dbscan
+    from qg_dist.query.mask_parts import components, lifted_parts
+
+    pts, views = _split_lamp_views()
+    head, base, other = np.arange(300), np.arange(300, 450), np.arange(450, 650)
+    p = ClusterParams.of()
+    labels = dbscan(pts, knn_scale(pts, p.knn_k, p.eps_quantile), p.min_samples)
+    assert labels[0] != labels[350] and labels[0] != labels[500]  # three clusters, far apart in 3D
+    # every view lifts and sees the head and the base; four of them also lift the other lamp (a second
+    # object under a mask that takes both: supported, but its own component)
+    hits = [np.concatenate([head, base] + ([other] if v < 4 else [])) for v in range(6)]
+    seen = [np.concatenate([head, base, other]) for _ in range(6)]
+    assert all(components(vm.grown).max() >= 1 for vm in views[:4])  # the two lamps apart in the masks
+    parts = lifted_parts(views, pts, hits)
+    got, _ = multi_stage(pts, p, view_hits=hits, view_seen=seen, view_parts=parts)
+    assert np.isin(head, got).mean() > 0.9 and np.isin(base, got).mean() > 0.9
+    assert np.isin(other, got).sum() == 0
+    without, _ = multi_stage(pts, p, view_hits=hits, view_seen=seen)
+    assert np.isin(base, without).sum() == 0  # without the masks' parts: the head alone
+    # a mask that keeps the base apart (a view where the pole is hidden) in most views: no join
+    cut = [np.where(np.isin(h, base), -1, q) if v < 5 else q for v, (h, q) in enumerate(zip(hits, parts))]
+    apart, _ = multi_stage(pts, p, view_hits=hits, view_seen=seen, view_parts=cut)
+    assert np.isin(base, apart).sum() == 0
+
+
+def test_hull_join_takes_a_side_other_views_lift_and_not_an_object_the_masks_keep_apart():
+    from qg_dist.query.cluster import ClusterParams, multi_stage
+    from qg_dist.query.consistency import consistency, covering
+    from qg_dist.query.mask_parts import lifted_parts
+
+    pts, views = _split_lamp_views()
+    head, base, other = np.arange(300), np.arange(300, 450), np.arange(450, 650)
+    for k, vm in enumerate(views):  # the masks know the ids each view's mask covers
+        vm.inside = np.sort(np.concatenate([head, other]) if k < 4 else base)
+        vm.visible = vm.inside
+    # views 0-3 lift (and show) the head and the other lamp, views 4-5 the base alone: no view lifts
+    # both the head and the base; the base is inside the masks of views 0-3 (the pole's box takes it)
+    hits = [np.concatenate([head, other]) if v < 4 else base for v in range(6)]
+    seen = hits
+    p = ClusterParams.of()
+
+    def hull(core, idx):
+        return consistency(idx, pts[idx], covering(views, core))
+
+    parts = lifted_parts(views, pts, hits)
+    got, _ = multi_stage(pts, p, view_hits=hits, view_seen=seen, view_parts=parts, hull=hull)
+    assert np.isin(head, got).mean() > 0.9 and np.isin(base, got).mean() > 0.9
+    assert np.isin(other, got).sum() == 0  # inside the masks too, but its own region where both are lifted
+    without, _ = multi_stage(pts, p, view_hits=hits, view_seen=seen, view_parts=parts)
+    assert np.isin(base, without).sum() == 0
+    blind, _ = multi_stage(pts, p, view_hits=hits, view_seen=seen, hull=hull)  # no mask parts: nothing keeps
+    assert np.isin(other, blind).mean() > 0.9  # the other lamp apart (what the separation check is for)

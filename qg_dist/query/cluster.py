@@ -18,6 +18,12 @@ The paper leaves the sub-steps loose; here they are exactly:
   views it is visible in and in at least two. A thin part wins pixels in fewer views than the body, but
   where it is visible the mask covers it; a blob or another structure is visible in many views and lifted
   in one or two (measured on the tuning regimes: parts 0.90-1.00, blobs 0.14-0.50).
+  With ``view_parts`` (per view, the connected component of the mask each lifted point projects into,
+  qg_dist/query/mask_parts.py) the join also takes a supported cluster however far it is when the views
+  that lift both put it in one mask component with C1 (in >= 2 views and >= (1 + quorum) / 2 of them): a
+  part that no Gaussian of the thin piece between wins a pixel of (a lamp's head over its base, a floor
+  lamp's shade over its stand) leaves a gap in 3D, not in the masks. (Off by default, ``query.mask_join``:
+  it also takes whatever a segmenter leaks into in every view, a guitar's stand under SAM's masks.)
 - **Phase 2.** DBSCAN(eps2 = split_factor * eps1, min_samples) on C1 splits it into sub-clusters. With
   ``phase2 = "supported"`` (the default) and ``view_hits``, the sub-clusters that are not supported
   (lifted by fewer than ``view_quorum`` times the best-supported one's views, and with ``view_seen`` not
@@ -137,22 +143,85 @@ def _supported(labels: np.ndarray, view_hits: list[np.ndarray], quorum: float,
 
 
 def _join_touching(points: np.ndarray, labels: np.ndarray, chosen: np.ndarray, view_hits: list[np.ndarray],
-                   quorum: float, view_seen: list[np.ndarray], eps: float) -> np.ndarray:
+                   quorum: float, view_seen: list[np.ndarray], eps: float,
+                   view_parts: list[np.ndarray] | None = None, hull=None) -> np.ndarray:
     """``chosen`` (indices of one cluster) and every supported cluster with a point within ``eps`` of it,
+    or (``view_parts``: per view, the mask component of each of its hits, query/mask_parts.py) that the
+    masks join to it, or (``hull(core, idx)``: the mask-consistency scores of points ``idx`` in the views
+    that show ``core``, NaN without evidence) that lies inside the masks of the views showing ``chosen``,
     repeated until none is left (sorted indices)."""
     supported = _supported(labels, view_hits, quorum, view_seen)
-    others = [np.flatnonzero(labels == c) for c in np.flatnonzero(supported) if c != labels[chosen[0]]]
-    members = [chosen]
+    own = int(labels[chosen[0]])
+    others = {int(c): np.flatnonzero(labels == c) for c in np.flatnonzero(supported) if c != own}
+    parts = _cluster_parts(labels, view_hits, view_parts) if view_parts is not None and others else None
+    inside = {c: _inside_hull(hull(chosen, idx), quorum) for c, idx in others.items()} if hull is not None else {}
+    members, member_labels = [chosen], {own}
     while others:  # one grid over the members per round; a chain of parts takes a round per link
-        cand = np.concatenate(others)
-        owner = np.repeat(np.arange(len(others)), [len(o) for o in others])
-        near = np.full(len(others), np.inf)
+        keys = list(others)
+        cand = np.concatenate([others[c] for c in keys])
+        owner = np.repeat(np.arange(len(keys)), [len(others[c]) for c in keys])
+        near = np.full(len(keys), np.inf)
         np.minimum.at(near, owner, kth_neighbour_distance(points[np.concatenate(members)], points[cand], 0))
-        if not (near <= eps).any():
+        join = [c for c, d in zip(keys, near) if d <= eps]
+        if parts is not None:
+            join += [c for c, d in zip(keys, near) if d > eps and _mask_joined(parts, member_labels, c, quorum)]
+        join += [c for c in keys if inside.get(c) and c not in join  # not a part the masks keep apart
+                 and (parts is None or not _mask_separated(parts, member_labels, c, quorum))]
+        if not join:
             break
-        members += [o for o, d in zip(others, near) if d <= eps]
-        others = [o for o, d in zip(others, near) if d > eps]
+        for c in join:
+            members.append(others.pop(c))
+            member_labels.add(c)
     return np.sort(np.concatenate(members)) if len(members) > 1 else chosen
+
+
+def _inside_hull(scores: np.ndarray, quorum: float) -> bool:
+    """Whether a cluster lies inside the masks of the chosen cluster's views: most of its points have
+    evidence, and >= (1 + quorum) / 2 of those pass (consistency score >= 0.5)."""
+    ok = ~np.isnan(scores)
+    return bool(ok.mean() >= 0.5 and (scores[ok] >= 0.5).mean() >= 0.5 * (1.0 + quorum)) if len(scores) else False
+
+
+def _cluster_parts(labels: np.ndarray, view_hits: list[np.ndarray], view_parts: list[np.ndarray]) -> list[dict]:
+    """Per view: {cluster: the set of mask components its lifted points project into}."""
+    out = []
+    for hit, part in zip(view_hits, view_parts):
+        lab = labels[hit]
+        ok = (lab >= 0) & (part >= 0)
+        d: dict[int, set] = {}
+        for c, k in set(zip(lab[ok].tolist(), part[ok].tolist())):
+            d.setdefault(c, set()).add(k)
+        out.append(d)
+    return out
+
+
+def _shared_parts(parts: list[dict], member_labels: set, c: int) -> tuple[int, int]:
+    """(views that lift both the members and cluster ``c``, those of them that put both in one mask
+    component)."""
+    both = share = 0
+    for d in parts:
+        b = d.get(c)
+        if not b:
+            continue
+        a = set().union(*(d.get(m, ()) for m in member_labels))
+        if a:
+            both += 1
+            share += bool(a & b)
+    return both, share
+
+
+def _mask_joined(parts: list[dict], member_labels: set, c: int, quorum: float) -> bool:
+    """Whether the views that lift both the members and cluster ``c`` put them in one mask component, in at
+    least two views and in >= (1 + quorum) / 2 of the views that lift both (query/mask_parts.py)."""
+    both, share = _shared_parts(parts, member_labels, c)
+    return share >= 2 and share >= 0.5 * (1.0 + quorum) * both
+
+
+def _mask_separated(parts: list[dict], member_labels: set, c: int, quorum: float) -> bool:
+    """Whether the views that lift both put them in different mask components, in more than
+    (1 - quorum) / 2 of them (two objects one mask takes, each its own region)."""
+    both, share = _shared_parts(parts, member_labels, c)
+    return both > 0 and share < 0.5 * (1.0 + quorum) * both
 
 
 def _views_seen(labels: np.ndarray, view_hits: list[np.ndarray]) -> np.ndarray:
@@ -226,11 +295,15 @@ def _tighten(points: np.ndarray, c1: np.ndarray, eps1: float, p: ClusterParams, 
 
 def multi_stage(points: np.ndarray, params: ClusterParams | None = None, *,
                 view_hits: list[np.ndarray] | None = None,
-                view_seen: list[np.ndarray] | None = None) -> tuple[np.ndarray, ClusterTrace]:
+                view_seen: list[np.ndarray] | None = None,
+                view_parts: list[np.ndarray] | None = None, hull=None) -> tuple[np.ndarray, ClusterTrace]:
     """Indices into ``points`` [n, 3] of the retrieved instance, and the per-phase trace.
     ``view_hits``: per view, indices of the points it lifted (phase 1 then needs a view quorum);
     ``view_seen``: per view (the same views), indices of the points visible in it (used with
-    ``params.visible_support``: the support of thin parts and phase 1's join, module docstring).
+    ``params.visible_support``: the support of thin parts and phase 1's join, module docstring);
+    ``view_parts``: per view, the mask component of each of its hits (query/mask_parts.py): phase 1's join
+    then also takes the supported clusters the masks join to C1; ``hull(core, idx)`` (mask-consistency
+    scores of points idx in the views showing core): it also takes those inside the masks of C1's views.
     ``params`` default: the QueryConfig defaults."""
     params = ClusterParams.of() if params is None else params
     trace = ClusterTrace()
@@ -245,7 +318,7 @@ def multi_stage(points: np.ndarray, params: ClusterParams | None = None, *,
     c1 = _largest(labels, view_hits, params.view_quorum)
     seen = view_seen if (params.visible_support and view_hits is not None) else None
     if seen is not None and len(c1):
-        c1 = _join_touching(pts, labels, c1, view_hits, params.view_quorum, seen, eps1)
+        c1 = _join_touching(pts, labels, c1, view_hits, params.view_quorum, seen, eps1, view_parts, hull)
     trace.sizes.append(len(c1))
     if len(c1) == 0:
         return c1, trace

@@ -17,10 +17,11 @@ from qg_dist.cameras.up import up_from_cameras
 from qg_dist.config import QueryConfig
 from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, single_hdbscan
 from qg_dist.query.complete import complete_instance
-from qg_dist.query.consistency import consistent, covering, covering_many
+from qg_dist.query.consistency import consistency, consistent, covering, covering_many
 from qg_dist.query.candidates import ViewCandidates
 from qg_dist.query.fusion import fuse_views
 from qg_dist.query.lift import Votes, merge_votes
+from qg_dist.query.mask_parts import lifted_parts
 from qg_dist.query.positions import as_positions
 from qg_dist.util.sorted_sets import IdTable, in_sorted, sorted_unique, union_sorted
 from qg_dist.util.threads import thread_map
@@ -135,9 +136,10 @@ def fuse(positions, lifted: list[np.ndarray], cfg: QueryConfig) -> np.ndarray:
 
 
 def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryConfig, multi: bool,
-            visible: list[np.ndarray] | None = None) -> list[np.ndarray]:
+            visible: list[np.ndarray] | None = None, masks: list | None = None) -> list[np.ndarray]:
     """The instances' cores (ids) among the fused candidates: one for a query, every one for ``multi``.
-    ``visible``: per view of ``lifted``, the sorted ids it shows (cfg.visible_support)."""
+    ``visible``: per view of ``lifted``, the sorted ids it shows (cfg.visible_support); ``masks``: per
+    view of ``lifted``, its consistency.ViewMask (cfg.mask_join)."""
     if len(fused) == 0:
         return []
     pts = positions.take(fused).astype(np.float64)
@@ -145,7 +147,7 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
         groups = multi_stage_all(pts, ClusterParams.of(cfg), min_size=cfg.multi_min_size,
                                  min_fraction=cfg.multi_min_fraction)
     elif cfg.cluster == "multi-stage":
-        hits = seen = None
+        hits = seen = parts = hull = None
         if cfg.phase1_select == "views":  # per view, the indices into fused of what it lifts (and shows)
             shows = visible if (cfg.visible_support and visible is not None) else []
             table = IdTable.numbering(fused, expected_lookups=sum(len(v) for v in [*lifted, *shows]))
@@ -155,7 +157,13 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
 
             hits = [index(p) for p in lifted]
             seen = [index(v) for v in shows] if shows else None
-        groups = [multi_stage(pts, ClusterParams.of(cfg), view_hits=hits, view_seen=seen)[0]]
+            if cfg.mask_join and seen is not None and masks is not None:
+                parts = lifted_parts(masks, pts, hits)
+            if cfg.hull_join and seen is not None and masks is not None:
+                def hull(core, idx):  # consistency scores of fused[idx] in the views that show fused[core]
+                    return consistency(fused[idx], pts[idx], covering(masks, fused[core]))
+        groups = [multi_stage(pts, ClusterParams.of(cfg), view_hits=hits, view_seen=seen, view_parts=parts,
+                              hull=hull)[0]]
     elif cfg.cluster == "hdbscan":
         groups = [single_hdbscan(pts, min_cluster_size=cfg.hdbscan_min_cluster_size)]
     else:  # "none"
@@ -207,7 +215,7 @@ def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryCo
     with _timed(t, "fusion"):
         stages["fusion"] = fused = fuse(positions, ev.lifted, cfg)
     with _timed(t, "cluster"):
-        cores = cluster(positions, fused, ev.lifted, cfg, multi, [m.visible for m in ev.masks])
+        cores = cluster(positions, fused, ev.lifted, cfg, multi, [m.visible for m in ev.masks], ev.masks)
         if cores:
             stages["cluster"] = union_sorted(cores)
     with _timed(t, "consistency"):
