@@ -386,3 +386,22 @@ def test_cli_tile_parts_options_are_checked(tmp_path, capsys):
                  "--part-rows", "400"]) == 0
     assert "parts on local" in capsys.readouterr().out
     assert open_store(tmp_path / "c.zarr").attrs["n_parts"] >= 3
+
+
+def test_category_query_on_a_store_equals_the_scene(city_small, city_parts_store, tmp_path):
+    """A category query's instances run on threads (util/threads.py) that read the store's tiles through its
+    shared LRU and positions memo: the same instances as on the scene."""
+    import pyarrow.parquet as pq
+
+    from qg_dist.cli.main import main
+
+    common = ["--views", "6", "--cameras", str(city_small / "cameras.json"),
+              "--instances", str(city_small / "instances.json"), "--multi"]
+    for cat in ("building", "tree"):
+        assert main(["query", str(city_small / "scene.ply"), cat, *common, "--out", str(tmp_path / f"m-{cat}")]) == 0
+        assert main(["query", str(city_parts_store), cat, *common, "--out", str(tmp_path / f"t-{cat}")]) == 0
+        a = pq.read_table(tmp_path / f"m-{cat}" / "instances.parquet").to_pylist()
+        b = pq.read_table(tmp_path / f"t-{cat}" / "instances.parquet").to_pylist()
+        assert len(a) == len(b) >= 2
+        for ra, rb in zip(a, b):
+            np.testing.assert_array_equal(ra["gaussian_ids"], rb["gaussian_ids"])
