@@ -269,8 +269,9 @@ def test_hull_join_takes_a_side_other_views_lift_and_not_an_object_the_masks_kee
     seen = hits
     p = ClusterParams.of()
 
-    def hull(core, idx):
-        return consistency(idx, pts[idx], covering(views, core))
+    def hull(core):
+        shown = covering(views, core)
+        return lambda idx: consistency(idx, pts[idx], shown)
 
     parts = lifted_parts(views, pts, hits)
     got, _ = multi_stage(pts, p, view_hits=hits, view_seen=seen, view_parts=parts, hull=hull)

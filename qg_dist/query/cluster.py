@@ -120,10 +120,7 @@ def _largest(labels: np.ndarray, view_hits: list[np.ndarray] | None = None, quor
         return np.empty(0, np.int64)
     sizes = np.bincount(labels[ok]).astype(np.float64)
     if view_hits is not None:
-        seen = np.zeros(len(sizes), np.int64)
-        for hit in view_hits:
-            lab = labels[hit]
-            seen[np.unique(lab[lab >= 0])] += 1
+        seen = _views_seen(labels, view_hits)
         sizes[seen < quorum * seen.max()] = -1.0
     return np.flatnonzero(labels == sizes.argmax())
 
@@ -147,14 +144,15 @@ def _join_touching(points: np.ndarray, labels: np.ndarray, chosen: np.ndarray, v
                    view_parts: list[np.ndarray] | None = None, hull=None) -> np.ndarray:
     """``chosen`` (indices of one cluster) and every supported cluster with a point within ``eps`` of it,
     or (``view_parts``: per view, the mask component of each of its hits, query/mask_parts.py) that the
-    masks join to it, or (``hull(core, idx)``: the mask-consistency scores of points ``idx`` in the views
+    masks join to it, or (``hull(core)(idx)``: the mask-consistency scores of points ``idx`` in the views
     that show ``core``, NaN without evidence) that lies inside the masks of the views showing ``chosen``,
     repeated until none is left (sorted indices)."""
     supported = _supported(labels, view_hits, quorum, view_seen)
     own = int(labels[chosen[0]])
     others = {int(c): np.flatnonzero(labels == c) for c in np.flatnonzero(supported) if c != own}
     parts = _cluster_parts(labels, view_hits, view_parts) if view_parts is not None and others else None
-    inside = {c: _inside_hull(hull(chosen, idx), quorum) for c, idx in others.items()} if hull is not None else {}
+    score = hull(chosen) if hull is not None and others else None  # the views showing chosen: found once
+    inside = {c: _inside_hull(score(idx), quorum) for c, idx in others.items()} if score is not None else {}
     members, member_labels = [chosen], {own}
     while others:  # one grid over the members per round; a chain of parts takes a round per link
         keys = list(others)
@@ -302,7 +300,7 @@ def multi_stage(points: np.ndarray, params: ClusterParams | None = None, *,
     ``view_seen``: per view (the same views), indices of the points visible in it (used with
     ``params.visible_support``: the support of thin parts and phase 1's join, module docstring);
     ``view_parts``: per view, the mask component of each of its hits (query/mask_parts.py): phase 1's join
-    then also takes the supported clusters the masks join to C1; ``hull(core, idx)`` (mask-consistency
+    then also takes the supported clusters the masks join to C1; ``hull(core)(idx)`` (mask-consistency
     scores of points idx in the views showing core): it also takes those inside the masks of C1's views.
     ``params`` default: the QueryConfig defaults."""
     params = ClusterParams.of() if params is None else params

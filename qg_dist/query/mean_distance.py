@@ -97,6 +97,14 @@ def exact_mean_distance(p: np.ndarray, f: np.ndarray) -> np.ndarray:
     return _weighted_mean_dist(np.ascontiguousarray(p, np.float64), f, np.full(len(f), 1.0 / max(len(f), 1)))
 
 
+def _flat(keys: np.ndarray) -> np.ndarray:
+    """Integer voxel keys [k, 3] as one int64 each, x major: sorting them gives np.unique(axis=0)'s order,
+    ~10x faster."""
+    lo = keys.min(axis=0)
+    span = keys.max(axis=0) - lo + 1
+    return ((keys[:, 0] - lo[0]) * span[1] + (keys[:, 1] - lo[1])) * span[2] + (keys[:, 2] - lo[2])
+
+
 class VoxelSummary:
     """Voxel-count summary of a point set for bounded-error mean distances (see module docstring)."""
 
@@ -110,7 +118,7 @@ class VoxelSummary:
         self.err_sum = 0.0  # sum over points of ||q - v(q)||
         self.n = 0
         self.rounding = 0.0  # the last estimate's float32 rounding bound (module docstring)
-        self._groups = None  # (n, arrays) of ``bounds``, for the summary of n points
+        self._groups = None  # ((n, voxels, cell), arrays) of ``bounds``: valid while the summary is unchanged
         self.bracket_rounding = 0.0  # ``rounding`` as estimating the last ``bounds`` rows would set it
 
     @classmethod
@@ -140,10 +148,7 @@ class VoxelSummary:
 
     def _merge(self, keys: np.ndarray, counts: np.ndarray) -> None:
         allk = np.concatenate([self.keys, keys])
-        # rows as one int64 each, x major: the same sorted order as np.unique(axis=0), ~10x faster
-        lo = allk.min(axis=0)
-        span = allk.max(axis=0) - lo + 1
-        flat = ((allk[:, 0] - lo[0]) * span[1] + (allk[:, 1] - lo[1])) * span[2] + (allk[:, 2] - lo[2])
+        flat = _flat(allk)
         old, new = flat[:len(self.keys)], flat[len(self.keys):]  # old: sorted unique (the held voxels)
         nk, first, inv = np.unique(new, return_index=True, return_inverse=True)
         nc = np.bincount(inv.ravel(), weights=counts, minlength=len(nk))
@@ -183,11 +188,7 @@ class VoxelSummary:
             return self._groups[1]
         origin = self._origin()
         c = self.centres() - origin
-        flat = np.floor_divide(self.keys, GROUP)
-        lo = flat.min(axis=0)
-        span = flat.max(axis=0) - lo + 1
-        key = ((flat[:, 0] - lo[0]) * span[1] + (flat[:, 1] - lo[1])) * span[2] + (flat[:, 2] - lo[2])
-        _, inv = np.unique(key, return_inverse=True)
+        _, inv = np.unique(_flat(np.floor_divide(self.keys, GROUP)), return_inverse=True)
         inv = inv.ravel()
         g = int(inv.max()) + 1
         cnt = np.bincount(inv, weights=self.counts, minlength=g)

@@ -54,9 +54,8 @@ def _score(ids: np.ndarray, votes: Votes) -> float:
     total = votes.inside.sum()
     if total == 0:
         return 0.0
-    at = np.searchsorted(votes.ids, ids)  # both sorted: the matched entries in votes order, as np.isin gives
-    at = at[at < len(votes.ids)]
-    return float(votes.inside[at[votes.ids[at] == ids[:len(at)]]].sum() / total)
+    ids = ids[in_sorted(ids, votes.ids)]
+    return float(votes.inside[np.searchsorted(votes.ids, ids)].sum() / total)  # in votes order, as np.isin
 
 
 @contextlib.contextmanager
@@ -136,10 +135,10 @@ def fuse(positions, lifted: list[np.ndarray], cfg: QueryConfig) -> np.ndarray:
 
 
 def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryConfig, multi: bool,
-            visible: list[np.ndarray] | None = None, masks: list | None = None) -> list[np.ndarray]:
+            masks: list | None = None) -> list[np.ndarray]:
     """The instances' cores (ids) among the fused candidates: one for a query, every one for ``multi``.
-    ``visible``: per view of ``lifted``, the sorted ids it shows (cfg.visible_support); ``masks``: per
-    view of ``lifted``, its consistency.ViewMask (cfg.mask_join)."""
+    ``masks``: per view of ``lifted``, its consistency.ViewMask (what it shows: cfg.visible_support; its
+    mask: cfg.mask_join and cfg.hull_join)."""
     if len(fused) == 0:
         return []
     pts = positions.take(fused).astype(np.float64)
@@ -149,7 +148,7 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
     elif cfg.cluster == "multi-stage":
         hits = seen = parts = hull = None
         if cfg.phase1_select == "views":  # per view, the indices into fused of what it lifts (and shows)
-            shows = visible if (cfg.visible_support and visible is not None) else []
+            shows = [m.visible for m in masks] if (cfg.visible_support and masks is not None) else []
             table = IdTable.numbering(fused, expected_lookups=sum(len(v) for v in [*lifted, *shows]))
             def index(ids):  # sorted ids -> their sorted indices into fused (those not in it left out)
                 k = table.lookup(ids)
@@ -160,8 +159,9 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
             if cfg.mask_join and seen is not None and masks is not None:
                 parts = lifted_parts(masks, pts, hits)
             if cfg.hull_join and seen is not None and masks is not None:
-                def hull(core, idx):  # consistency scores of fused[idx] in the views that show fused[core]
-                    return consistency(fused[idx], pts[idx], covering(masks, fused[core]))
+                def hull(core):  # -> the consistency scores of fused[idx] in the views that show fused[core]
+                    views = covering(masks, fused[core])
+                    return lambda idx: consistency(fused[idx], pts[idx], views)
         groups = [multi_stage(pts, ClusterParams.of(cfg), view_hits=hits, view_seen=seen, view_parts=parts,
                               hull=hull)[0]]
     elif cfg.cluster == "hdbscan":
@@ -215,7 +215,7 @@ def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryCo
     with _timed(t, "fusion"):
         stages["fusion"] = fused = fuse(positions, ev.lifted, cfg)
     with _timed(t, "cluster"):
-        cores = cluster(positions, fused, ev.lifted, cfg, multi, [m.visible for m in ev.masks], ev.masks)
+        cores = cluster(positions, fused, ev.lifted, cfg, multi, ev.masks)
         if cores:
             stages["cluster"] = union_sorted(cores)
     with _timed(t, "consistency"):
