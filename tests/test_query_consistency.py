@@ -96,3 +96,22 @@ def test_a_core_too_small_to_cluster_is_not_completed():
     core = np.arange(0, 40, 2, dtype=np.int64)  # 20 > min_samples: the box of the object adds the rest of it
     got = complete(positions, [core], ev, cfg)[0]
     assert np.isin(np.arange(40), got).mean() > 0.7 and len(got) < 200
+
+
+def test_group_covering_equals_covering_for_cores_inside_disjoint_groups():
+    from qg_dist.query.consistency import GroupCovering, ViewMask
+
+    rng = np.random.default_rng(3)
+    ids = rng.permutation(5000).astype(np.int64)
+    groups = [np.sort(ids[a:b]) for a, b in ((0, 800), (800, 1000), (1000, 3000), (3000, 3004))]
+    views = [ViewMask(None, np.zeros((2, 2), bool), 1.0,
+                      np.sort(rng.choice(6000, rng.integers(0, 900), replace=False)).astype(np.int64),
+                      np.zeros(0, np.int64)) for _ in range(40)]
+    gc = GroupCovering(views, groups)
+    for k, g in enumerate(groups):
+        for frac in (1.0, 0.3, 0.02):
+            core = np.sort(rng.choice(g, max(1, int(frac * len(g))), replace=False))
+            want = covering(views, core)
+            got = gc.covering(k, core)
+            assert [id(v) for v in got] == [id(v) for v in want]
+    assert any(len(gc.covering(k, g)) for k, g in enumerate(groups))

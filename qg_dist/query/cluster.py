@@ -323,25 +323,45 @@ def multi_stage(points: np.ndarray, params: ClusterParams | None = None, *,
     return _tighten(pts, c1, eps1, params, trace, view_hits, seen), trace
 
 
-def multi_stage_all(points: np.ndarray, params: ClusterParams | None = None, *, min_size: int = 20,
-                    min_fraction: float = 0.02) -> list[np.ndarray]:
-    """Multi-instance variant: every phase-1 cluster with >= max(min_size, min_fraction * n) points is
-    tightened on its own (phases 2-3; the clusters on threads, util/threads.py); returned largest first."""
+def phase1_all(points: np.ndarray, params: ClusterParams | None = None, *, min_size: int = 20,
+               min_fraction: float = 0.02) -> tuple[float, list[np.ndarray]]:
+    """Phase 1 of the multi-instance variant: (eps1, every phase-1 cluster with >= max(min_size, min_fraction
+    * n) points, as sorted indices into ``points``, in label order). eps1 is 0 when phase 1 does not run (at
+    most min_samples points, or no spread: the points are one cluster then)."""
     params = ClusterParams.of() if params is None else params
     pts = np.asarray(points, np.float64)
     if len(pts) <= params.min_samples:
-        return [np.arange(len(pts))] if len(pts) else []
+        return 0.0, ([np.arange(len(pts))] if len(pts) else [])
     eps1 = knn_scale(pts, params.knn_k, params.eps_quantile, sample=params.sample, seed=params.seed)
     if eps1 <= 0:
-        return [np.arange(len(pts))]
+        return 0.0, [np.arange(len(pts))]
     labels = dbscan(pts, eps1, params.min_samples)
     valid = labels[labels >= 0]
     if len(valid) == 0:
-        return []
+        return eps1, []
     sizes = np.bincount(valid)
     floor = max(min_size, min_fraction * len(pts))
-    members = _members(labels, np.flatnonzero(sizes >= floor))
-    out = thread_map(lambda c1: _tighten(pts, c1, eps1, params, ClusterTrace()), members, cost=len)
+    return eps1, _members(labels, np.flatnonzero(sizes >= floor))
+
+
+def tighten_one(points: np.ndarray, c1: np.ndarray, eps1: float, params: ClusterParams | None = None) -> np.ndarray:
+    """Phases 2-3 of the multi-instance variant on one phase-1 cluster (``phase1_all``'s eps1 and one of its
+    clusters): indices into ``points``; ``c1`` itself when phase 1 did not run (eps1 = 0)."""
+    params = ClusterParams.of() if params is None else params
+    if eps1 <= 0:
+        return c1
+    return _tighten(np.asarray(points, np.float64), c1, eps1, params, ClusterTrace())
+
+
+def multi_stage_all(points: np.ndarray, params: ClusterParams | None = None, *, min_size: int = 20,
+                    min_fraction: float = 0.02) -> list[np.ndarray]:
+    """Multi-instance variant: every phase-1 cluster with >= max(min_size, min_fraction * n) points is
+    tightened on its own (phases 2-3; the clusters on threads, util/threads.py); returned largest first
+    (ties: in label order)."""
+    params = ClusterParams.of() if params is None else params
+    pts = np.asarray(points, np.float64)
+    eps1, members = phase1_all(pts, params, min_size=min_size, min_fraction=min_fraction)
+    out = thread_map(lambda c1: tighten_one(pts, c1, eps1, params), members, cost=len)
     return sorted(out, key=len, reverse=True)
 
 

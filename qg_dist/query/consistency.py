@@ -79,6 +79,37 @@ def covering_many(views: list[ViewMask], cores: list[np.ndarray], *, min_share: 
     return out
 
 
+class GroupCovering:
+    """``covering(views, core)`` for many cores, each inside one of disjoint ``groups`` (ids; a category
+    query's phase-1 clusters, whose cores shrink through the later stages): each view's mask Gaussians are
+    split by group once, so a core's covering reads only its own group's share of each view. The same views
+    as ``covering``: a core inside group k has exactly the mask Gaussians of group k in common with a view."""
+
+    def __init__(self, views: list[ViewMask], groups: list[np.ndarray], *, min_share: float = 0.02,
+                 min_count: int = 3):
+        self.min_share, self.min_count = min_share, min_count
+        self.parts: list[list[tuple[ViewMask, np.ndarray]]] = [[] for _ in groups]
+        if not groups:
+            return
+        table = IdTable.of_groups([sorted_unique(g) for g in groups],
+                                  expected_lookups=sum(len(vm.inside) for vm in views))
+        for vm in views:
+            lab = table.lookup(vm.inside)
+            keep = np.flatnonzero(lab >= 0)
+            if len(keep) == 0:
+                continue
+            order = keep[np.argsort(lab[keep], kind="stable")]  # stable: each group's ids stay sorted
+            ks, starts = np.unique(lab[order], return_index=True)
+            for k, a, b in zip(ks.tolist(), starts, [*starts[1:], len(order)]):
+                self.parts[k].append((vm, vm.inside[order[a:b]]))
+
+    def covering(self, k: int, core: np.ndarray) -> list[ViewMask]:
+        """= ``covering(views, core)`` for ``core`` (ids) inside group ``k``."""
+        core = sorted_unique(core)
+        need = max(1, min(self.min_count, int(np.ceil(self.min_share * len(core)))))
+        return [vm for vm, ids in self.parts[k] if in_sorted(ids, core).sum() >= need]
+
+
 def project_pixels(points: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(column [n] int64, row [n] int64, in_frame [n] bool) of world points [n, 3] in ``cam``."""
     p = np.asarray(points, np.float64) @ np.asarray(cam.R, np.float64).T + np.asarray(cam.t, np.float64)

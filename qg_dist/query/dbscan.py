@@ -3,8 +3,9 @@
 scikit-learn's DBSCAN materialises every point's neighbour list at once (O(n^2) memory on dense data); here
 points are bucketed into cells of edge eps, each point scans the 27 cells around it twice (count, then
 union-find over core points), so memory is O(n) whatever the density. Time O(sum of neighbourhood sizes).
-The fast kernels (``_count_by_cell``, ``_link_by_cell``) look the 27 cells up once per cell and join each
-core pair once; the plain per-point kernels are kept as their reference (``kernels="points"``).
+The fast kernels (``_core_by_cell``, ``_link_by_cell``) look the 27 cells up once per cell, stop a count at
+min_samples, join each core pair once and pass over cells already joined; the plain per-point kernels are
+kept as their reference (``kernels="points"``).
 
 Semantics match sklearn.cluster.DBSCAN (a point counts itself; core iff >= min_samples points within eps
 inclusive); border points go to the cluster of their first core neighbour in scan order, which, as in
@@ -88,9 +89,10 @@ def _link(pts, cells, ukeys, starts, ny, nz, eps2, core):
 
 
 @nb.njit(inline="always")
-def _neighbour_cells(ukeys, starts, key, ny, nz, lo, hi):
-    """The point ranges [lo[k], hi[k]) of the 27 cells around cell ``key``, in the scan order dx, dy, dz.
-    The three dz cells of a (dx, dy) are consecutive keys: one binary search finds all three."""
+def _neighbour_slots(ukeys, starts, key, ny, nz, lo, hi, cell_of):
+    """The point ranges [lo[k], hi[k]) of the 27 cells around cell ``key``, in the scan order dx, dy, dz, and
+    the index into ukeys of each one's cell (-1 where it is empty). The three dz cells of a (dx, dy) are
+    consecutive keys: one binary search finds all three."""
     cx, r = key // (ny * nz), key % (ny * nz)
     cy, cz = r // nz, r % nz
     m = ukeys.shape[0]
@@ -101,10 +103,10 @@ def _neighbour_cells(ukeys, starts, key, ny, nz, lo, hi):
             j = np.searchsorted(ukeys, base)
             for dz in range(3):
                 if j < m and ukeys[j] == base + dz:
-                    lo[k], hi[k] = starts[j], starts[j + 1]
+                    lo[k], hi[k], cell_of[k] = starts[j], starts[j + 1], j
                     j += 1
                 else:
-                    lo[k], hi[k] = 0, 0
+                    lo[k], hi[k], cell_of[k] = 0, 0, -1
                 k += 1
 
 
@@ -117,49 +119,66 @@ def _within(pts, p0, p1, p2, j, eps2):
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)
-def _count_by_cell(pts, ukeys, starts, ny, nz, eps2):
-    """= _count_neighbours, a cell at a time: the 27 neighbour cells are looked up once per cell, not once
-    per point (points are sorted by cell)."""
+def _core_by_cell(pts, ukeys, starts, ny, nz, eps2, min_samples):
+    """bool [n]: = _count_neighbours(...) >= min_samples, a cell at a time: the 27 neighbour cells are looked
+    up once per cell, not once per point (points are sorted by cell), and a point's count stops at
+    the first cell that takes it to min_samples (only whether it reaches it matters), its own cell first."""
     n = pts.shape[0]
-    counts = np.zeros(n, np.int64)
+    core = np.zeros(n, np.bool_)
     for c in nb.prange(ukeys.shape[0]):
         lo = np.empty(27, np.int64)
         hi = np.empty(27, np.int64)
-        _neighbour_cells(ukeys, starts, ukeys[c], ny, nz, lo, hi)
+        _neighbour_slots(ukeys, starts, ukeys[c], ny, nz, lo, hi, np.empty(27, np.int64))
+        lo[13], lo[0] = lo[0], lo[13]  # slot 13 is (0, 0, 0): the point's own cell, scanned first
+        hi[13], hi[0] = hi[0], hi[13]
         for i in range(starts[c], starts[c + 1]):
             p0, p1, p2 = pts[i, 0], pts[i, 1], pts[i, 2]
             m = 0
             for k in range(27):
-                for j in range(lo[k], hi[k]):
+                for j in range(lo[k], hi[k]):  # a whole cell at a time: the loop vectorises
                     if _within(pts, p0, p1, p2, j, eps2):
                         m += 1
-            counts[i] = m
-    return counts
+                if m >= min_samples:
+                    break
+            core[i] = m >= min_samples
+    return core
 
 
 @nb.njit(cache=True, nogil=True)
 def _link_by_cell(pts, ukeys, starts, ny, nz, eps2, core):
-    """= _link (the same labels), a cell at a time: neighbour cells looked up once per cell; a core pair is
-    joined once (from its lower index: union is symmetric); a border point stops at its first core neighbour
-    in the scan order (the one _link keeps); a cell with no core point is passed over."""
+    """= _link (the same labels), a cell at a time. Neighbour cells are looked up once per cell. A core pair
+    is joined once, from its higher index (union is symmetric), so a core point looks only at cells already
+    done. A done cell whose core points are all one component (``whole``: they stay one, unions only merge)
+    is passed over when its component is the point's own, and otherwise joined at its first core point
+    within eps (its others have the same root). A border point stops at its first core neighbour in the
+    scan order over all 27 cells (the one _link keeps). A cell with no core point is passed over."""
     n = pts.shape[0]
+    m = ukeys.shape[0]
     ncore = np.zeros(n + 1, np.int64)  # ncore[b] - ncore[a]: core points in [a, b)
     for i in range(n):
         ncore[i + 1] = ncore[i] + (1 if core[i] else 0)
     parent = np.arange(n)
     border_of = np.full(n, -1, np.int64)
+    whole = np.zeros(m, np.bool_)  # cell done and its core points one component
+    rep = np.full(m, -1, np.int64)  # a core point of the cell
     lo = np.empty(27, np.int64)
     hi = np.empty(27, np.int64)
-    for c in range(ukeys.shape[0]):
-        _neighbour_cells(ukeys, starts, ukeys[c], ny, nz, lo, hi)
+    cell_of = np.empty(27, np.int64)  # the cell index of each neighbour slot (-1: empty)
+    for c in range(m):
+        _neighbour_slots(ukeys, starts, ukeys[c], ny, nz, lo, hi, cell_of)
         for i in range(starts[c], starts[c + 1]):
             p0, p1, p2 = pts[i, 0], pts[i, 1], pts[i, 2]
             if core[i]:
                 ri = _find(parent, i)  # i's root, kept current as i joins others
                 for k in range(27):
-                    if ncore[hi[k]] == ncore[lo[k]]:
+                    a, b = lo[k], min(hi[k], i)
+                    if b <= a or ncore[b] == ncore[a]:
                         continue
-                    for j in range(max(lo[k], i + 1), hi[k]):
+                    ck = cell_of[k]
+                    one = ck >= 0 and ck < c and whole[ck]
+                    if one and _find(parent, rep[ck]) == ri:
+                        continue
+                    for j in range(a, b):
                         if core[j] and _within(pts, p0, p1, p2, j, eps2):
                             rj = _find(parent, j)
                             if rj != ri:
@@ -168,6 +187,8 @@ def _link_by_cell(pts, ukeys, starts, ny, nz, eps2, core):
                                 else:
                                     parent[ri] = rj
                                     ri = rj
+                            if one:
+                                break
             else:
                 found = False
                 for k in range(27):
@@ -180,6 +201,18 @@ def _link_by_cell(pts, ukeys, starts, ny, nz, eps2, core):
                             break
                     if found:
                         break
+        r = -1
+        ok = True
+        for i in range(starts[c], starts[c + 1]):
+            if core[i]:
+                ri = _find(parent, i)
+                if r < 0:
+                    r = ri
+                    rep[c] = i
+                elif ri != r:
+                    ok = False
+                    break
+        whole[c] = ok and r >= 0
     return _labels(parent, border_of, core)
 
 
@@ -220,7 +253,7 @@ def dbscan(points: np.ndarray, eps: float, min_samples: int, *, kernels: str = "
     else:
         pts_s, cells_s, order, ukeys, starts, ny, nz = _grid_reference(pts, float(eps))
     if kernels == "cells":
-        core = _count_by_cell(pts_s, ukeys, starts, ny, nz, eps * eps) >= min_samples
+        core = _core_by_cell(pts_s, ukeys, starts, ny, nz, eps * eps, int(min_samples))
         if not core.any():  # no core point: all noise
             return np.full(n, -1, np.int64)
         labels_s = _link_by_cell(pts_s, ukeys, starts, ny, nz, eps * eps, core)

@@ -15,9 +15,9 @@ import numpy as np
 
 from qg_dist.cameras.up import up_from_cameras
 from qg_dist.config import QueryConfig
-from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, single_hdbscan
+from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, phase1_all, single_hdbscan, tighten_one
 from qg_dist.query.complete import complete_instance
-from qg_dist.query.consistency import consistency, consistent, covering, covering_many
+from qg_dist.query.consistency import GroupCovering, consistency, consistent, covering, covering_many
 from qg_dist.query.candidates import ViewCandidates
 from qg_dist.query.fusion import fuse_views
 from qg_dist.query.lift import Votes, merge_votes
@@ -113,7 +113,8 @@ def lift(cands: list[ViewCandidates], purity: float, stages: dict) -> Evidence:
     """Algorithm 1 over the views, then the purity filter: drop Gaussians winning less than ``purity`` of
     their pixels inside the masks (``stages``: ids after lifting and after purity)."""
     views = [c for c in cands if c.has_mask]
-    with_mask = [c.votes() for c in views]
+    per_view = thread_map(lambda c: (c.votes(), c.view_mask()), views)  # each view on its own
+    with_mask = [v for v, _ in per_view]
     votes = merge_votes(with_mask)
     lifted = [vv.ids[vv.inside > 0] for vv in with_mask]
     raw = union_sorted(lifted)
@@ -123,7 +124,7 @@ def lift(cands: list[ViewCandidates], purity: float, stages: dict) -> Evidence:
         pure = IdTable(votes.ids[share >= purity], expected_lookups=sum(len(p) for p in lifted))
         lifted = [p[pure.contains(p)] for p in lifted]
         stages["purity"] = union_sorted(lifted)
-    return Evidence(votes, lifted, len(with_mask), [c.view_mask() for c in views])
+    return Evidence(votes, lifted, len(with_mask), [m for _, m in per_view])
 
 
 def fuse(positions, lifted: list[np.ndarray], cfg: QueryConfig) -> np.ndarray:
@@ -178,42 +179,100 @@ def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig)
     of them far behind the object, boxed a third of a city)."""
     if not cfg.completion:
         return [sorted_unique(c) for c in cores]
-    world_up = ev.up() if (cfg.completion_support or cfg.completion_under) else None  # once: the views' cameras
+    world_up = _completion_up(ev, cfg)  # once: the views' cameras
     cores = [sorted_unique(c) for c in cores]
     big = [c for c in cores if len(c) > cfg.min_samples]
     shown = iter(ev.showing_many(big))  # once per core: the hull choice and the consistency of what it adds
     jobs = [(c, next(shown) if len(c) > cfg.min_samples else None) for c in cores]
-
-    def one(job) -> np.ndarray:
-        c, views = job
-        if views is None:
-            return c
-        hull = ev.hull_for(c, cfg, views)
-        if hull == "box":
-            up, support = (world_up if cfg.completion_support else None), "column"
-        else:
-            up, support = (world_up if cfg.completion_under else None), "under"
-        full = complete_instance(positions, c, ev.votes, resolution=cfg.completion_resolution,
-                                 dilate=cfg.completion_dilate, hull=hull, support_up=up, support=support)
-        added = full[~in_sorted(full, c)]  # = np.setdiff1d(full, c): both sorted, unique
-        return union_sorted([c, ev.consistent(positions, added, c, cfg.consistency, views)])
-
-    return thread_map(one, jobs, cost=lambda job: len(job[0]))  # the instances side by side
+    return thread_map(lambda job: _complete_one(positions, job[0], job[1], ev, cfg, world_up), jobs,
+                      cost=lambda job: len(job[0]))  # the instances side by side
 
 
-def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryConfig, *, multi: bool = False,
-                 timings: dict | None = None) -> QueryResult:
-    """The reducer: purity -> temporal fusion -> clustering -> completion over one query's per-view
-    candidates (computed now, or loaded from a RunCache by a resumed job: the result is the same).
-    ``timings`` (seconds per stage so far) are carried into the result's."""
-    positions = as_positions(positions)
-    t = dict(timings or {})
-    t.setdefault("segment", 0.0)
-    stages: dict[str, np.ndarray] = {}
-    with _timed(t, "lift"):
-        ev = lift(cands, cfg.purity, stages)
-    with _timed(t, "fusion"):
-        stages["fusion"] = fused = fuse(positions, ev.lifted, cfg)
+def _completion_up(ev: Evidence, cfg: QueryConfig) -> np.ndarray | None:
+    return ev.up() if (cfg.completion and (cfg.completion_support or cfg.completion_under)) else None
+
+
+def _complete_one(positions, c: np.ndarray, views: list | None, ev: Evidence, cfg: QueryConfig,
+                  world_up: np.ndarray | None) -> np.ndarray:
+    """Completion of one sorted core given the views showing it (None: a core of at most min_samples, kept)."""
+    if views is None:
+        return c
+    hull = ev.hull_for(c, cfg, views)
+    if hull == "box":
+        up, support = (world_up if cfg.completion_support else None), "column"
+    else:
+        up, support = (world_up if cfg.completion_under else None), "under"
+    full = complete_instance(positions, c, ev.votes, resolution=cfg.completion_resolution,
+                             dilate=cfg.completion_dilate, hull=hull, support_up=up, support=support)
+    added = full[~in_sorted(full, c)]  # = np.setdiff1d(full, c): both sorted, unique
+    return union_sorted([c, ev.consistent(positions, added, c, cfg.consistency, views)])
+
+
+_INSTANCE_STAGES = ("cluster", "consistency", "completion")
+
+
+def _category(positions, fused: np.ndarray, ev: Evidence, cfg: QueryConfig, t: dict,
+              stages: dict) -> list[np.ndarray]:
+    """A category query's instances: phase 1 of the clustering over all fused candidates, then each
+    phase-1 cluster's own chain (phases 2-3, mask consistency, completion) as one job on the threads
+    (util/threads.py), so no instance waits for the slowest of a stage before its next one. The same
+    instances, in the same order, as the stage-by-stage path (cluster -> consistency -> completion over
+    all): each step of an instance depends only on that instance (``covering_many`` = ``covering`` per
+    core). The per-instance stages overlap, so their wall time is reported split in proportion to the time
+    the jobs spent in each."""
+    if len(fused) == 0:
+        return []
+    t0 = time.perf_counter()
+    pts = positions.take(fused).astype(np.float64)
+    params = ClusterParams.of(cfg)
+    eps1, members = phase1_all(pts, params, min_size=cfg.multi_min_size, min_fraction=cfg.multi_min_fraction)
+    world_up = _completion_up(ev, cfg)
+    shows = GroupCovering(ev.masks, [fused[m] for m in members])  # each view's mask Gaussians split once
+    t1 = time.perf_counter()
+
+    def chain(job):
+        k, c1 = job
+        spent = dict.fromkeys(_INSTANCE_STAGES, 0.0)
+        s0 = time.perf_counter()
+        core = fused[tighten_one(pts, c1, eps1, params)]  # fused is sorted: so is core
+        s1 = time.perf_counter()
+        kept = core
+        if len(core) and cfg.consistency > 0:
+            kept = ev.consistent(positions, core, core, cfg.consistency, shows.covering(k, core))
+        s2 = time.perf_counter()
+        final = None
+        if len(kept):
+            if not cfg.completion:
+                final = kept
+            else:
+                views = shows.covering(k, kept) if len(kept) > cfg.min_samples else None
+                final = _complete_one(positions, kept, views, ev, cfg, world_up)
+        s3 = time.perf_counter()
+        spent.update(cluster=s1 - s0, consistency=s2 - s1, completion=s3 - s2)
+        return core, kept, final, spent
+
+    done = [r for r in thread_map(chain, list(enumerate(members)), cost=lambda j: len(j[1])) if len(r[0])]
+    done.sort(key=lambda r: len(r[0]), reverse=True)  # stable: = multi_stage_all's order
+    wall = time.perf_counter() - t1
+    spent = {k: sum(r[3][k] for r in done) for k in _INSTANCE_STAGES}
+    total = sum(spent.values())
+    for k in _INSTANCE_STAGES:
+        t[k] = t.get(k, 0.0) + (wall * spent[k] / total if total > 0 else 0.0)
+    t["cluster"] += t1 - t0
+    for name, j in (("cluster", 0), ("consistency", 1)):
+        got = [r[j] for r in done if len(r[j])]
+        if got:
+            stages[name] = union_sorted(got)
+    finals = [r[2] for r in done if r[2] is not None]
+    if finals and cfg.completion:
+        stages["completion"] = union_sorted(finals)
+    return finals
+
+
+def _by_stage(positions, fused: np.ndarray, ev: Evidence, cfg: QueryConfig, t: dict, stages: dict,
+              multi: bool) -> list[np.ndarray]:
+    """A query's instances stage by stage: clustering -> mask consistency -> completion, each over all of
+    them (a category query's reference: ``reduce_query(..., category="stages")``)."""
     with _timed(t, "cluster"):
         cores = cluster(positions, fused, ev.lifted, cfg, multi, ev.masks)
         if cores:
@@ -229,6 +288,30 @@ def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryCo
         finals = complete(positions, cores, ev, cfg)
         if finals and cfg.completion:
             stages["completion"] = union_sorted(finals)
+    return finals
+
+
+def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryConfig, *, multi: bool = False,
+                 timings: dict | None = None, category: str = "chains") -> QueryResult:
+    """The reducer: purity -> temporal fusion -> clustering -> completion over one query's per-view
+    candidates (computed now, or loaded from a RunCache by a resumed job: the result is the same).
+    ``timings`` (seconds per stage so far) are carried into the result's. ``category`` (with ``multi``):
+    "chains" (each instance's stages one job on the threads, ``_category``) or "stages" (each stage over
+    all instances: the reference); the same instances."""
+    if category not in ("chains", "stages"):
+        raise ValueError(f"unknown category {category!r} (chains, stages)")
+    positions = as_positions(positions)
+    t = dict(timings or {})
+    t.setdefault("segment", 0.0)
+    stages: dict[str, np.ndarray] = {}
+    with _timed(t, "lift"):
+        ev = lift(cands, cfg.purity, stages)
+    with _timed(t, "fusion"):
+        stages["fusion"] = fused = fuse(positions, ev.lifted, cfg)
+    if multi and category == "chains":
+        finals = _category(positions, fused, ev, cfg, t, stages)
+    else:
+        finals = _by_stage(positions, fused, ev, cfg, t, stages, multi)
     scored = sorted(((_score(f, ev.votes), f) for f in finals), key=lambda sf: (-sf[0], -len(sf[1])))
     inst = [Instance3D(r, f, s) for r, (s, f) in enumerate(scored)]
     return QueryResult(text, inst, ev.views_used, [c.mask for c in cands], t, stages, [c.index for c in cands])
