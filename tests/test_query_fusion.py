@@ -83,3 +83,33 @@ def test_fusion_skips_empty_views_and_dedups():
     assert fuse_views([]).ids.size == 0
     with pytest.raises(ValueError):
         fuse_views([a], reject_cap=2.0)
+
+
+def test_fusion_seed_is_the_view_other_views_agree_with_and_keeps_an_elongated_object():
+    """A pole seen whole in one view and only its top in the first: from the first view, fusion rejects
+    the pole's lower half in every later view (far from the top); from the view with the most Gaussians
+    other views also lift, it keeps the pole. A view whose extra Gaussians no other view lifts (a stray
+    blob) does not win the seed by them."""
+    from qg_dist.query.fusion import fusion_order
+
+    rng = np.random.default_rng(0)
+    n = 400
+    pole = np.column_stack([rng.normal(0, 0.05, n), rng.normal(0, 0.05, n), np.linspace(0, 8, n)])
+    ids = np.arange(n, dtype=np.int64)
+    top = ids[pole[:, 2] > 6.5]
+    blob = np.arange(10_000, 10_600, dtype=np.int64)  # 600 Gaussians only the third view lifts
+    lifted = [top, ids[::2], np.concatenate([top, blob]), ids[1::2], ids]
+    assert fusion_order(lifted, "first") == [0, 1, 2, 3, 4]
+    order = fusion_order(lifted, "support")
+    assert order[0] == 4 and sorted(order) == [0, 1, 2, 3, 4] and order[1:] == [0, 1, 2, 3]
+    assert fusion_order([p + 10**12 for p in lifted], "support") == order  # sparse ids: the sorted path
+    positions = np.zeros((10_600, 3))
+    positions[:n] = pole
+    positions[10_000:] = rng.normal((30, 0, 4), 0.5, (600, 3))
+    views = [(p, positions[p]) for p in lifted[:2] + lifted[3:]]  # without the blob view
+    first = fuse_views(views).ids
+    seeded = fuse_views([views[i] for i in fusion_order([v[0] for v in views], "support")]).ids
+    assert len(first) < 0.8 * n and len(seeded) == n
+    assert fusion_order([], "support") == [] and fusion_order([ids], "support") == [0]
+    with pytest.raises(ValueError, match="seed"):
+        fusion_order(lifted, "best")

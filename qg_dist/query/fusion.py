@@ -1,6 +1,7 @@
 """Temporal fusion of per-view candidate sets (DESIGN.md, method step 3).
 
-Views are visited in order; F_0 = P_0 (the first non-empty view). For each p in P_t:
+Views are visited in order from a seed view (``fusion_order``: by default the view whose Gaussians other
+views lift most, the paper's first view with ``query.fusion_seed = "first"``); F_0 = its P. For each p in P_t:
 d(p) = mean_{q in F_{t-1}} ||x_p - x_q||, tau_t = eta * median_{p in P_t} d(p); p is kept when d(p) <= tau_t,
 but at most ``reject_cap`` of P_t is ever rejected (the closest are kept then); F_t = F_{t-1} U kept.
 d(p) comes from ``VoxelSummary`` (bounded error, see qg_dist/query/mean_distance.py).
@@ -30,6 +31,34 @@ class FusionResult:
     kept_per_view: list[int] = field(default_factory=list)  # |kept| for each view (|P_0| for the first)
     candidates_per_view: list[int] = field(default_factory=list)  # |P_t|
     distance_bound: float = 0.0  # largest error bound of the mean-distance estimates used
+
+
+def fusion_order(lifted: list[np.ndarray], seed: str = "support") -> list[int]:
+    """The order fusion visits the views in (indices into ``lifted``: per view, its sorted unique ids): the
+    seed view first, then the others in their order. ``seed``: "first" (the paper: F_0 = P_0) or "support":
+    the view with the most Gaussians that at least one other view lifts too (ties: the first). F_0 is what
+    every later candidate is measured against, so a seed that shows a part of the object (a lamp's head
+    seen from below, a sign's plate edge on) rejects the rest of it as far (up to the cap) in every later
+    view; the view that most other views agree with shows the most of it. A segmenter's stray blob lifts
+    Gaussians no other view lifts, so it adds nothing to its view's support."""
+    if seed not in ("support", "first"):
+        raise ValueError(f"unknown fusion seed {seed!r} (support, first)")
+    n = len(lifted)
+    if seed == "first" or n <= 1:
+        return list(range(n))
+    sizes = [len(p) for p in lifted]
+    if sum(sizes) == 0:
+        return list(range(n))
+    ids = np.concatenate([np.asarray(p, np.int64) for p in lifted])
+    if ids.min() >= 0 and dense_fits(int(ids.max()), len(ids)):
+        views_of = np.bincount(ids)  # each id once per view (unique within a view)
+        support = [int((views_of[np.asarray(p, np.int64)] >= 2).sum()) for p in lifted]
+    else:
+        uniq, count = np.unique(ids, return_counts=True)
+        shared = uniq[count >= 2]
+        support = [int(in_sorted(np.asarray(p, np.int64), shared).sum()) for p in lifted]
+    first = int(np.argmax(support))  # argmax: the first of the ties
+    return [first] + [i for i in range(n) if i != first]
 
 
 BRACKET_MIN = 2048  # fewer candidates (or voxels) in a view: estimate them all

@@ -19,7 +19,7 @@ from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, p
 from qg_dist.query.complete import complete_instance
 from qg_dist.query.consistency import GroupCovering, consistency, consistent, covering, covering_many
 from qg_dist.query.candidates import ViewCandidates
-from qg_dist.query.fusion import fuse_views
+from qg_dist.query.fusion import fuse_views, fusion_order
 from qg_dist.query.lift import Votes, merge_votes
 from qg_dist.query.mask_parts import lifted_parts
 from qg_dist.query.positions import as_positions
@@ -128,11 +128,13 @@ def lift(cands: list[ViewCandidates], purity: float, stages: dict) -> Evidence:
 
 
 def fuse(positions, lifted: list[np.ndarray], cfg: QueryConfig) -> np.ndarray:
-    """Temporal fusion over the views (or their union when off): sorted ids."""
+    """Temporal fusion over the views (or their union when off): sorted ids. The views in their order, from
+    the seed view (``fusion_seed``, qg_dist/query/fusion.py)."""
     if not cfg.fusion:
         return union_sorted(lifted)
-    return fuse_views([(p, positions.take(p)) for p in lifted], eta=cfg.eta, reject_cap=cfg.reject_cap,
-                      max_voxels=cfg.max_voxels).ids
+    order = fusion_order(lifted, cfg.fusion_seed)
+    return fuse_views([(lifted[i], positions.take(lifted[i])) for i in order], eta=cfg.eta,
+                      reject_cap=cfg.reject_cap, max_voxels=cfg.max_voxels).ids
 
 
 def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryConfig, multi: bool,
