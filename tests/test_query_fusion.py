@@ -113,3 +113,26 @@ def test_fusion_seed_is_the_view_other_views_agree_with_and_keeps_an_elongated_o
     assert fusion_order([], "support") == [] and fusion_order([ids], "support") == [0]
     with pytest.raises(ValueError, match="seed"):
         fusion_order(lifted, "best")
+
+
+def test_touching_is_within_a_voxel_of_the_summary_and_fusion_keeps_what_touches():
+    rng = np.random.default_rng(1)
+    s = VoxelSummary(0.5)
+    s.add(np.array([[0.1, 0.1, 0.1], [5.2, 5.2, 5.2]]))
+    q = np.array([[0.2, 0.2, 0.2], [0.9, -0.4, 0.6], [1.1, 0.2, 0.2], [5.9, 4.6, 5.4], [3.0, 3.0, 3.0],
+                  [np.nan, 0, 0], [-0.6, 0.2, 0.2]])
+    assert s.touching(q).tolist() == [True, True, False, True, False, False, False]
+    ref = [bool(np.all(np.abs(np.floor(p / 0.5) - np.floor(k / 0.5)) <= 1)) for p in q[:5] for k in
+           np.array([[0.1, 0.1, 0.1], [5.2, 5.2, 5.2]])]
+    assert s.touching(q[:5]).tolist() == [any(ref[2 * i:2 * i + 2]) for i in range(5)]
+    # a pole fused sparsely first: seen whole, its ends lie far from its mean (fusion rejects them) but against
+    # what is fused; a blob far off is rejected either way
+    n = 400
+    pole = np.column_stack([rng.normal(0, 0.03, n), rng.normal(0, 0.03, n), np.linspace(0, 8, n)])
+    ids = np.arange(n, dtype=np.int64)
+    blob = rng.normal((40, 0, 4), 0.3, (50, 3))
+    views = [(ids[::4], pole[::4]), (ids, pole),
+             (np.concatenate([ids, np.arange(1000, 1050)]), np.concatenate([pole, blob]))]
+    plain = fuse_views(views).ids
+    touch = fuse_views(views, keep_touching=True).ids
+    assert len(plain) <= n - 5 and plain.max() < n and np.array_equal(touch, ids)

@@ -102,10 +102,13 @@ def _bracketed_keep(summary: VoxelSummary, pos: np.ndarray, eta: float, min_keep
 
 
 def fuse_views(views: list[tuple[np.ndarray, np.ndarray]], *, eta: float = 1.5, reject_cap: float = 0.5,
-               max_voxels: int = 4096, resolution: int = 64, decide: str = "bracket") -> FusionResult:
+               max_voxels: int = 4096, resolution: int = 64, decide: str = "bracket",
+               keep_touching: bool = False) -> FusionResult:
     """``views``: per view (ids [m] int64 unique, positions [m, 3]) in visiting order. ``decide``:
     "bracket" (estimate only the candidates the brackets leave open) or "estimate" (every candidate: the
-    reference); the same result.
+    reference); the same result. ``keep_touching``: also keep every candidate within about a voxel edge of
+    F (``VoxelSummary.touching``): a candidate against what is fused is not an outlier, however far it lies
+    from F's mean (the far end of a pole whose other end was fused first).
 
     Time O(sum_t |P_t| * max_voxels); memory O(|F| + max_voxels)."""
     if decide not in ("bracket", "estimate"):
@@ -139,6 +142,8 @@ def fuse_views(views: list[tuple[np.ndarray, np.ndarray]], *, eta: float = 1.5, 
             bracket = decide == "bracket" and len(ids) >= BRACKET_MIN and len(summary.keys) >= 64
             keep, bound = (_bracketed_keep if bracket else _estimated_keep)(summary, pos, eta, min_keep)
             res.distance_bound = max(res.distance_bound, bound)
+            if keep_touching and not keep.all():  # what lies against F is not far from it
+                keep |= summary.touching(pos)
         res.kept_per_view.append(int(keep.sum()))
         new = keep & ~(flags[ids] if flags is not None else in_sorted(ids, seen))
         if new.any():

@@ -178,6 +178,33 @@ class VoxelSummary:
         self.keys, self.counts = np.empty((0, 3), np.int64), np.empty(0, np.float64)
         self._merge(new_keys, counts)
 
+    def touching(self, p: np.ndarray) -> np.ndarray:
+        """bool [m]: whether each row of p [m, 3] lies in a voxel of the summary or one of its 26 neighbours
+        (within about one voxel edge of the summarised points, whatever their mean distance)."""
+        q = np.floor(np.asarray(p, np.float64) / self.cell)
+        out = np.zeros(len(q), bool)
+        if len(q) == 0 or len(self.keys) == 0:
+            return out
+        kmin, kmax = self.keys.min(axis=0), self.keys.max(axis=0)
+        ok = np.all((q >= kmin - 1) & (q <= kmax + 1), axis=1)  # NaN rows fail this too
+        q = q[ok].astype(np.int64)
+        span = kmax - kmin + 3  # keys and their neighbours, shifted by one: all coordinates in [0, span)
+
+        def flat(k):
+            k = k - (kmin - 1)
+            return (k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2]
+
+        held = np.sort(flat(self.keys))
+        hit = np.zeros(len(q), bool)
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                for dz in (-1, 0, 1):
+                    f = flat(q + np.array([dx, dy, dz]))
+                    at = np.minimum(np.searchsorted(held, f), len(held) - 1)
+                    hit |= held[at] == f
+        out[np.flatnonzero(ok)] = hit
+        return out
+
     def _origin(self) -> np.ndarray:
         return (self.keys[0] + 0.5) * self.cell
 

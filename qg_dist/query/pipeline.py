@@ -134,7 +134,7 @@ def fuse(positions, lifted: list[np.ndarray], cfg: QueryConfig) -> np.ndarray:
         return union_sorted(lifted)
     order = fusion_order(lifted, cfg.fusion_seed)
     return fuse_views([(lifted[i], positions.take(lifted[i])) for i in order], eta=cfg.eta,
-                      reject_cap=cfg.reject_cap, max_voxels=cfg.max_voxels).ids
+                      reject_cap=cfg.reject_cap, max_voxels=cfg.max_voxels, keep_touching=cfg.fusion_touching).ids
 
 
 def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryConfig, multi: bool,
