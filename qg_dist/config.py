@@ -75,7 +75,7 @@ class QueryConfig:
     reject_cap: float = _f(0.5, "fusion never rejects more than this share of a view's candidates", ge=0.0, le=1.0)
     fusion_seed: str = _f("support", "the view fusion starts from: the one with the most Gaussians another view also lifts (support) or the first (first, the paper)",
                           choices=("support", "first"))
-    fusion_touching: bool = _f(False, "fusion also keeps every candidate within about a voxel edge of what it has fused, however far from its mean")
+    fusion_touching: bool = _f(True, "fusion also keeps every candidate within about a voxel edge of what it has fused, however far from its mean")
     max_voxels: int = _f(4096, "voxels of the mean-distance estimator (error bound shrinks as it grows)", ge=8)
     consistency: float = _f(0.5, "keep the clustered instance's Gaussians (and completion's additions) whose centres project into the masks, grown by the band, in at least this share of the views that show the instance (0: off)",
                             ge=0.0, le=1.0)

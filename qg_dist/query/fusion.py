@@ -3,7 +3,9 @@
 Views are visited in order from a seed view (``fusion_order``: by default the view whose Gaussians other
 views lift most, the paper's first view with ``query.fusion_seed = "first"``); F_0 = its P. For each p in P_t:
 d(p) = mean_{q in F_{t-1}} ||x_p - x_q||, tau_t = eta * median_{p in P_t} d(p); p is kept when d(p) <= tau_t,
-but at most ``reject_cap`` of P_t is ever rejected (the closest are kept then); F_t = F_{t-1} U kept.
+but at most ``reject_cap`` of P_t is ever rejected (the closest are kept then), and (``keep_touching``,
+``query.fusion_touching``) a candidate within about a voxel edge of F_{t-1} is kept however far it lies
+from F's mean; F_t = F_{t-1} U kept.
 d(p) comes from ``VoxelSummary`` (bounded error, see qg_dist/query/mean_distance.py).
 
 Most candidates are decided without their estimate: ``VoxelSummary.bounds`` brackets it at a fraction of
