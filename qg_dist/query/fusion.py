@@ -145,7 +145,8 @@ def fuse_views(views: list[tuple[np.ndarray, np.ndarray]], *, eta: float = 1.5, 
             keep, bound = (_bracketed_keep if bracket else _estimated_keep)(summary, pos, eta, min_keep)
             res.distance_bound = max(res.distance_bound, bound)
             if keep_touching and not keep.all():  # what lies against F is not far from it
-                keep |= summary.touching(pos)
+                out = np.flatnonzero(~keep)
+                keep[out[summary.touching(pos[out])]] = True
         res.kept_per_view.append(int(keep.sum()))
         new = keep & ~(flags[ids] if flags is not None else in_sorted(ids, seen))
         if new.any():
