@@ -13,10 +13,15 @@ right one (``source.positions``, qg_dist/sources).
 
 from __future__ import annotations
 
+import threading
 from typing import Protocol
 
 import numba as nb
 import numpy as np
+
+from qg_dist.query.box_index import BoxIndex
+
+INDEX_MIN = 1 << 18  # scenes with at least this many centres answer box queries from a grid (box_index.py)
 
 
 class Positions(Protocol):
@@ -32,10 +37,26 @@ class Positions(Protocol):
 
 
 class ArrayPositions:
-    """Centres held in memory: ``positions`` [N, 3], row = input vertex id."""
+    """Centres held in memory: ``positions`` [N, 3], row = input vertex id. From ``INDEX_MIN`` centres on,
+    the first ``in_box`` buckets them on a grid (qg_dist/query/box_index.py, kept): a box then costs what it
+    holds, not N. The centres must not change after that (a scene's never do)."""
 
     def __init__(self, positions: np.ndarray):
         self.array = positions
+        self._index: BoxIndex | None = None
+        self._index_lock = threading.Lock()
+
+    def box_index(self) -> BoxIndex | None:
+        """The grid over the centres (made on first use; None below INDEX_MIN or for other layouts)."""
+        a = self.array
+        if len(self) < INDEX_MIN or a.ndim != 2 or a.shape[1] != 3 or a.dtype not in (np.float32, np.float64) \
+                or not a.flags.c_contiguous:
+            return None
+        if self._index is None:
+            with self._index_lock:  # completion asks from several threads at once: one build
+                if self._index is None:
+                    self._index = BoxIndex(a)
+        return self._index
 
     def __len__(self) -> int:
         return int(self.array.shape[0])
@@ -56,7 +77,9 @@ class ArrayPositions:
         a = self.array
         if a.ndim != 2 or a.shape[1] != 3 or a.dtype not in (np.float32, np.float64):
             return in_box_reference(a, lo, hi)
-        return np.flatnonzero(_box_mask(self.array, lo, hi))
+        index = self.box_index()
+        ids = index.in_box(lo, hi) if index is not None else None
+        return ids if ids is not None else np.flatnonzero(_box_mask(self.array, lo, hi))
 
     def in_box_positions(self, lo, hi) -> tuple[np.ndarray, np.ndarray]:
         ids = self.in_box(lo, hi)
