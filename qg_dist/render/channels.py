@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 CHANNELS_PER_PASS = 32  # channels blended by one render pass
@@ -33,10 +34,35 @@ def coverage_mask(weight_in: np.ndarray, alpha: np.ndarray) -> np.ndarray:
 
 def coverage_masks(feature: np.ndarray | None, alpha: np.ndarray, n: int) -> np.ndarray:
     """[n, H, W] bool: ``coverage_mask`` of each of the ``n`` blended channels ``feature`` [H, W, n]
-    (None: nothing was drawn, every mask empty)."""
+    (None: nothing was drawn, every mask empty). One pass over the pixels for all channels (numba, both
+    cores), bit for bit ``coverage_masks_reference``: a channel of [H, W, n] read on its own is a strided
+    view, and 32 of them cost ~3.5 ms each at 960x540, a third of a resident service's warm-up."""
     if feature is None:
         return np.zeros((n,) + alpha.shape, bool)
+    if (feature.dtype == np.float32 and alpha.dtype == np.float32 and feature.ndim == 3
+            and feature.shape[2] == n and feature.shape[:2] == alpha.shape):
+        out = np.empty((n,) + alpha.shape, bool)
+        _coverage(np.ascontiguousarray(feature), np.ascontiguousarray(alpha), out)
+        return out
+    return coverage_masks_reference(feature, alpha, n)
+
+
+def coverage_masks_reference(feature: np.ndarray, alpha: np.ndarray, n: int) -> np.ndarray:
+    """``coverage_masks`` channel by channel in numpy: the reference."""
     return np.stack([coverage_mask(feature[..., c], alpha) for c in range(n)])
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _coverage(feature, alpha, out):  # float32 [H, W, n], [H, W] -> out bool [n, H, W]
+    h, w, n = feature.shape
+    half = np.float32(0.5)
+    eps = np.float32(1e-7)  # what numpy makes of 0.5 * alpha - 1e-7 for float32 alpha: float32 throughout
+    for y in nb.prange(h):
+        for x in range(w):
+            t = half * alpha[y, x] - eps
+            for c in range(n):
+                v = feature[y, x, c]
+                out[c, y, x] = (v > 0) and (v >= t)
 
 
 @dataclass(frozen=True)
