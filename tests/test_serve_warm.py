@@ -76,6 +76,12 @@ def test_resident_session_answers_warm_queries_like_a_batch_job(indoor_small, tm
         assert s.executor.views_rendered == renders  # warm: no render, no channels-only pass
         lazy = [sv for sv in s.lifter._segviews.values()]
         assert lazy and all(sv._image is None for sv in lazy)  # annotations never looked at an image
+        idx = s.view_indices()
+        assert s.lifter.load(["vase"], s.cams, idx, {}) == []  # kept: nothing to make again
+        s.lifter.forget()
+        assert s.lifter.load(["vase"], s.cams, idx, {}) == idx  # forgotten: a new query makes them afresh
+        again = s.query("vase")
+        assert [i.ids.tolist() for i in again.instances] == [i.ids.tolist() for i in got["vase"].instances]
     q = tmp_path / "q.txt"
     q.write_text("navy vase\nsilver bowl\nvase\n")
     assert main(["batch", str(indoor_small / "scene.ply"), "--queries", str(q), "--views", "4", "--no-cache",
