@@ -79,6 +79,9 @@ def test_box_index_edge_cases(monkeypatch):
     assert ArrayPositions(nan).in_box(-np.inf, np.inf).tolist() == []
     with pytest.raises(ValueError):
         BoxIndex(np.zeros((4, 2), np.float32))
+    huge = np.array([[-1e308, 0, 0], [1e308, 0, 0], [5.0, 0, 0]])  # an extent past float64's range: the scan
+    assert BoxIndex(huge).in_box(np.array([4.0, -1, -1]), np.array([6.0, 1, 1])) is None
+    assert ArrayPositions(huge).in_box([4.0, -1, -1], [6.0, 1, 1]).tolist() == [2]
 
 
 def test_finite_bounds_kernel_equals_numpy():

@@ -35,7 +35,10 @@ class BoxIndex:
         self.pts = pts
         n = len(pts)
         nf, lo, hi = _finite_bounds(pts)
-        if nf == 0:
+        # centres spread past float64's range (|x| ~ 1e308 both ways) give no grid: every box goes to the scan
+        with np.errstate(over="ignore"):
+            self.scan_only = bool(nf > 0 and not np.isfinite(hi - lo).all())
+        if nf == 0 or self.scan_only:
             self.lo = np.zeros(3)
             self.h = 1.0
             self.dims = np.ones(3, np.int64)
@@ -60,9 +63,9 @@ class BoxIndex:
     def in_box(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
         """Sorted int64 ids of the centres in [lo, hi] (float64 [3] each), or None when the scan is as cheap
         (the box meets most cells) or needed (a box that is not finite)."""
-        if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        if self.scan_only or not (np.isfinite(lo).all() and np.isfinite(hi).all()):
             return None
-        if np.any(lo > hi) or len(self.order) == 0:
+        if np.any(lo > hi) or len(self.order) == 0:  # (scan_only has returned: order is every finite centre)
             return np.zeros(0, np.int64)
         c0 = np.floor((lo - self.lo) / self.h)
         c1 = np.floor((hi - self.lo) / self.h)
