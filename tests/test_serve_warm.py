@@ -91,3 +91,28 @@ def test_resident_session_answers_warm_queries_like_a_batch_job(indoor_small, tm
         inst = got[r["query"]].instances[r["rank"]]
         assert np.array_equal(inst.ids, np.asarray(r["gaussian_ids"])), r["query"]
     assert not got["no such thing"].instances
+
+
+def test_lift_on_threads_equals_the_serial_lift(indoor_small, tmp_path, monkeypatch):
+    """Large masks are lifted on threads (run/lift.py, THREADED_LIFT_PIXELS): the same candidates, the same
+    answers as view by view."""
+    from qg_dist.cli.main import build_parser
+    from qg_dist.cli.query import open_session
+    from qg_dist.run import lift as lift_mod
+
+    args = build_parser().parse_args(["query", str(indoor_small / "scene.ply"), "x", "--views", "6",
+                                      "--out", str(tmp_path / "r"), "--no-cache"])
+    texts = ["navy vase", "vase", "silver bowl"]
+    got = {}
+    for mode, threshold in (("threads", 0), ("serial", 1 << 62)):
+        monkeypatch.setattr(lift_mod, "THREADED_LIFT_PIXELS", threshold)
+        with open_session(args, resident=True) as s:
+            cands, _ = s.candidates(texts, progress=False)
+            got[mode] = (cands, {t: [i.ids.tolist() for i in s.query(t, multi=True).instances] for t in texts})
+    (ct, qt), (cs, qs) = got["threads"], got["serial"]
+    assert qt == qs and any(qt.values())
+    assert ct.keys() == cs.keys()
+    for k in ct:
+        for f in ("in_ids", "in_count", "near_ids", "near_count", "mask_bits"):
+            np.testing.assert_array_equal(getattr(ct[k], f), getattr(cs[k], f))
+        assert ct[k].against == cs[k].against

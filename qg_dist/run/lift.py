@@ -21,6 +21,9 @@ from qg_dist.run.cache import RunCache
 from qg_dist.run.fastlift import candidates_of_mask
 from qg_dist.segment.base import SegView
 from qg_dist.util.images import to_uint8
+from qg_dist.util.threads import thread_map
+
+THREADED_LIFT_PIXELS = 1 << 18  # mask pixels of one query over a view batch from which its views go on threads
 
 
 class Lifter:
@@ -83,9 +86,17 @@ class Lifter:
             t0 = time.perf_counter()
             masks = [r.mask for r in self.segmenter.segment(sv, q)]
             t1 = time.perf_counter()
-            for v, m in zip(views, masks):
-                band = auto_band(v.camera.width, v.camera.height) if self.band < 0 else self.band
-                c = self.candidates_of(v, m, band)
+            def one(vm):
+                v, m = vm
+                return self.candidates_of(v, m, auto_band(v.camera.width, v.camera.height) if self.band < 0
+                                          else self.band)
+
+            jobs = list(zip(views, masks))
+            area = sum(int(np.count_nonzero(m)) for m in masks)
+            # large masks on threads (their numpy and numba kernels release the GIL); a pool costs more than
+            # small masks' lift
+            got = thread_map(one, jobs) if area >= THREADED_LIFT_PIXELS else [one(j) for j in jobs]
+            for (v, _), c in zip(jobs, got):
                 cands[(q, v.index)] = c
                 self.keep(q, v, c)
             secs["segment"] += t1 - t0
