@@ -63,3 +63,44 @@ def test_lru_and_memo_shared_by_threads_stay_within_budget_and_answer_right():
         t.join()
     assert not errors
     assert lru.bytes <= lru.budget and lru.bytes == sum(v.nbytes for v, _ in lru._items.values())
+
+
+def test_no_threads_where_numba_layer_is_not_threadsafe(monkeypatch):
+    import numba as nb
+
+    from qg_dist.util import threads
+
+    monkeypatch.setattr(nb.config, "THREADING_LAYER", "workqueue")
+    assert not threads.threadsafe_layer() and threads.workers() == 1
+    seen = set()
+    assert thread_map(lambda x: seen.add(__import__("threading").get_ident()) or x, range(6), threads=2) == list(range(6))
+    assert len(seen) == 1  # all on the calling thread
+    monkeypatch.setattr(nb.config, "THREADING_LAYER", "omp")
+    assert threads.threadsafe_layer()
+
+
+def test_a_category_query_runs_under_the_workqueue_layer(tmp_path):
+    """numba's workqueue layer aborts the process when two threads launch parallel kernels at once: under it
+    the reducer's items run one after another (a real process, the layer numba takes without TBB or OpenMP)."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from qg_dist.query.cluster import multi_stage_all\n"
+        "from qg_dist.query.positions import ArrayPositions\n"
+        "from qg_dist.util.threads import thread_map, workers\n"
+        "import numba\n"
+        "rng = np.random.default_rng(0)\n"
+        "pts = np.concatenate([rng.normal(c, 0.3, (3000, 3)) for c in range(4)]).astype(np.float32)\n"
+        "src = ArrayPositions(np.ascontiguousarray(np.tile(pts, (100, 1))))\n"
+        "out = multi_stage_all(pts.astype(np.float64))\n"
+        "boxes = thread_map(lambda k: len(src.in_box((k - 1.0,) * 3, (k + 1.0,) * 3)), list(range(40)))\n"
+        "assert len(out) >= 2 and all(b > 0 for b in boxes[:4])\n"
+        "print('layer', numba.threading_layer(), 'workers', workers())\n"
+    )
+    env = dict(os.environ, NUMBA_THREADING_LAYER="workqueue")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "layer workqueue workers 1" in r.stdout
