@@ -86,6 +86,7 @@ class Lifter:
             t0 = time.perf_counter()
             masks = [r.mask for r in self.segmenter.segment(sv, q)]
             t1 = time.perf_counter()
+
             def one(vm):
                 v, m = vm
                 return self.candidates_of(v, m, auto_band(v.camera.width, v.camera.height) if self.band < 0

@@ -58,7 +58,6 @@ class ResidentLifter(Lifter):
     def __init__(self, segmenter, run_cache, seg_key: str, *, band: int = -1, keep_bytes: int = KEEP_CANDIDATES):
         super().__init__(segmenter, run_cache, seg_key, band=band)
         self._segviews: dict[int, LazySegView] = {}
-        self._cands_budget = keep_bytes
         self._cands = LRU(keep_bytes, size=_cand_bytes)
 
     def load(self, texts: list[str], cams: list[Camera], indices: list[int], cands: dict) -> list[int]:
@@ -86,4 +85,4 @@ class ResidentLifter(Lifter):
 
     def forget(self) -> None:
         """Drop the kept candidates (the next query makes them afresh, as a new one does)."""
-        self._cands = LRU(self._cands_budget, size=_cand_bytes)
+        self._cands.clear()

@@ -63,7 +63,10 @@ def thread_map(fn: Callable[[Any], Any], items: Iterable, *, cost: Callable[[Any
     """``[fn(x) for x in items]``, the items run on up to ``threads`` (default ``workers()``) threads,
     submitted in decreasing ``cost``. An exception from ``fn`` is raised here (the first in item order)."""
     items = list(items)
-    n = min(len(items), workers() if threads is None else max(1, int(threads)) if threadsafe_layer() else 1)
+    n = workers() if threads is None else max(1, int(threads))
+    if not threadsafe_layer():  # an explicit thread count too: workqueue aborts on concurrent launches
+        n = 1
+    n = min(len(items), n)
     if n <= 1:
         return [fn(x) for x in items]
     order = sorted(range(len(items)), key=lambda i: -cost(items[i])) if cost is not None else range(len(items))
