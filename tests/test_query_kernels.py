@@ -240,6 +240,10 @@ def test_boundary_band_kernel_equals_its_reference_on_random_masks():
         m = rng.random((int(rng.integers(1, 50)), int(rng.integers(1, 50)))) < rng.uniform(0.001, 0.3)
         band = int(rng.integers(1, 9))  # bands wider than the frame too
         np.testing.assert_array_equal(boundary_band(m, band), boundary_band_reference(m, band))
+    for shape in ((540, 960), (1, 300), (300, 1)):  # a view-sized mask (the column pass over whole rows), lines
+        m = rng.random(shape) < 0.002
+        for band in (1, 6, 40):
+            np.testing.assert_array_equal(boundary_band(m, band), boundary_band_reference(m, band))
 
 
 def test_seen_merge_equals_binary_search_and_unsorted_ids_score_alike():

@@ -1,11 +1,11 @@
-"""in_sorted (binary search) against np.isin, its reference."""
+"""in_sorted (a galloping search for integer ids, numpy's binary search otherwise) against np.isin, its reference."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from qg_dist.util.sorted_sets import in_sorted
+from qg_dist.util.sorted_sets import in_sorted, in_sorted_reference
 
 
 @settings(max_examples=200, deadline=None)
@@ -23,6 +23,38 @@ def test_in_sorted_on_large_sets():
     s = np.unique(rng.integers(0, 10**7, 200_000))
     v = rng.integers(0, 10**7, 5_000)
     assert np.array_equal(in_sorted(v, s), np.isin(v, s))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(-5, 200), max_size=60), st.lists(st.integers(-5, 200), max_size=60),
+       st.sampled_from(["sorted", "as drawn", "runs"]), st.sampled_from([np.int64, np.int32, np.int16, np.uint32]))
+def test_galloping_membership_equals_isin_in_any_order_and_dtype(values, members, order, dtype):
+    # sorted values (each search starts where the last ended), unsorted ones (a fresh search where they
+    # drop), runs of repeats, and integer dtypes other than the set's
+    v = np.asarray(values, np.int64)
+    if np.dtype(dtype).kind == "u":
+        v = np.abs(v)
+    if order == "sorted":
+        v = np.sort(v)
+    elif order == "runs":
+        v = np.concatenate([np.sort(v), np.sort(v)[::-1], np.repeat(v[:5], 3)])
+    v = v.astype(dtype)
+    s = np.unique(np.asarray(members, np.int64))
+    got = in_sorted(v, s)
+    assert got.dtype == bool and got.shape == v.shape
+    assert np.array_equal(got, np.isin(v, s))
+    assert np.array_equal(got, in_sorted_reference(v, s))
+
+
+def test_galloping_membership_on_large_sorted_sets_and_past_either_end():
+    rng = np.random.default_rng(3)
+    s = np.unique(rng.integers(0, 10**6, 700_000))
+    for m in (1, 30, 35_000, 2_000_000):  # few values far apart (long gallops) to more values than the set
+        v = np.sort(rng.integers(-10, 10**6 + 10, m))
+        assert np.array_equal(in_sorted(v, s), np.isin(v, s))
+    assert in_sorted(np.array([s[-1] + 1, s[0] - 1, s[0], s[-1]]), s).tolist() == [False, False, True, True]
+    floats = np.array([0.5, float(s[0])])  # not integer ids: numpy's search
+    assert in_sorted(floats, s).tolist() == [False, True]
 
 
 from qg_dist.util.sorted_sets import IdTable, sorted_unique, union_sorted  # noqa: E402

@@ -16,6 +16,7 @@ import numpy as np
 from qg_dist.query.lift import Votes
 from qg_dist.query.positions import as_positions
 from qg_dist.query.voxels import dilate as dilate_grid, fill_holes
+from qg_dist.util.narrow import col_bounds, col_mean, rows_all
 from qg_dist.util.sorted_sets import in_sorted, sorted_unique, union_sorted
 
 
@@ -23,7 +24,7 @@ def hull_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, resolution: int 
     """bool [m]: which of cand_pos [m, 3] fall inside the closed, dilated voxel hull of core_pos [n, 3]."""
     if len(core_pos) == 0 or len(cand_pos) == 0:
         return np.zeros(len(cand_pos), bool)
-    lo, hi = core_pos.min(axis=0), core_pos.max(axis=0)
+    lo, hi = col_bounds(core_pos)
     cell = max(float((hi - lo).max()) / resolution, 1e-6)
     pad = dilate + 1
     origin = lo - pad * cell
@@ -35,7 +36,7 @@ def hull_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, resolution: int 
         grid = dilate_grid(grid, dilate)
     grid = fill_holes(grid)
     kc = np.floor((cand_pos - origin) / cell).astype(int)
-    inside = np.all((kc >= 0) & (kc < shape), axis=1)
+    inside = rows_all((kc >= 0) & (kc < shape))
     out = np.zeros(len(cand_pos), bool)
     out[inside] = grid[kc[inside, 0], kc[inside, 1], kc[inside, 2]]
     return out
@@ -60,10 +61,11 @@ def convex_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, margin: float 
     except QhullError:  # flat or degenerate: fall back to the voxel hull
         return hull_members(core_pos, cand_pos, resolution=32, dilate=1)
     normals, offsets = hull.equations[:, :3], hull.equations[:, 3]
-    tol = 1e-9 * max(float(np.ptp(verts, axis=0).max()), 1e-12)
+    vlo, vhi = col_bounds(verts)
+    tol = 1e-9 * max(float((vhi - vlo).max()), 1e-12)
     return _inside_facets(np.ascontiguousarray(cand_pos, np.float64), np.ascontiguousarray(normals, np.float64),
-                          np.ascontiguousarray(offsets, np.float64), verts.min(axis=0) - tol,
-                          verts.max(axis=0) + tol, tol)
+                          np.ascontiguousarray(offsets, np.float64), vlo - tol,
+                          vhi + tol, tol)
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)
@@ -91,7 +93,7 @@ def _grown_hull_vertices(core_pos: np.ndarray, margin: float) -> np.ndarray:
 
     verts = core_pos[ConvexHull(core_pos).vertices]
     if margin > 0:
-        d = verts - core_pos.mean(axis=0)
+        d = verts - col_mean(core_pos)
         verts = verts + margin * d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
     return verts
 
@@ -118,7 +120,7 @@ def box_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, margin: float = 0
     underside and takes in the ground; an object rotated in the scene is boxed tightest on its own axes."""
     if len(core_pos) == 0 or len(cand_pos) == 0:
         return np.zeros(len(cand_pos), bool)
-    centre = core_pos.mean(axis=0)
+    centre = col_mean(core_pos)
     options = [np.eye(3)]
     if len(core_pos) >= 4:
         _, vecs = np.linalg.eigh(np.cov((core_pos - centre).T))
@@ -126,11 +128,11 @@ def box_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, margin: float = 0
     boxes = []
     for axes in options:
         a = (core_pos - centre) @ axes.T
-        lo, hi = a.min(axis=0), a.max(axis=0)
+        lo, hi = col_bounds(a)
         boxes.append((float(np.prod(hi - lo + 2 * margin)), axes, lo - margin, hi + margin))
     _, axes, lo, hi = min(boxes, key=lambda b: b[0])
     b = (cand_pos - centre) @ axes.T
-    return np.all((b >= lo) & (b <= hi), axis=1)
+    return rows_all((b >= lo) & (b <= hi))
 
 
 def support_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *, margin: float = 0.0,
@@ -149,14 +151,15 @@ def support_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, 
         return out
     h = core_pos @ up
     flat = core_pos - np.outer(h, up)
-    centre = flat.mean(axis=0)
+    centre = col_mean(flat)
     _, vecs = np.linalg.eigh(np.cov((flat - centre).T))
     axes = vecs[:, ::-1].T[:2]  # the two largest principal axes: they span the plane normal to up
     a = (flat - centre) @ axes.T
-    lo, hi = a.min(axis=0) - margin, a.max(axis=0) + margin
+    lo, hi = col_bounds(a)
+    lo, hi = lo - margin, hi + margin
     ch = cand_pos @ up
     b = (cand_pos - np.outer(ch, up) - centre) @ axes.T
-    col = np.all((b >= lo) & (b <= hi), axis=1) & (ch < h.min())
+    col = rows_all((b >= lo) & (b <= hi)) & (ch < h.min())
     if col.sum() < 2 * bins:
         return out
     counts, edges = np.histogram(ch[col], bins=bins)
@@ -184,7 +187,7 @@ def under_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *,
     basis = np.stack([a, np.cross(up, a)])
     fc, fx = core_pos @ basis.T, cand_pos @ basis.T
     hc, hx = core_pos @ up, cand_pos @ up
-    lo, hi = fc.min(axis=0), fc.max(axis=0)
+    lo, hi = col_bounds(fc)
     cell = max(float((hi - lo).max()) / cells, 1e-9)
     shape = np.floor((hi - lo) / cell).astype(np.int64) + 1
     kc = np.minimum(np.floor((fc - lo) / cell).astype(np.int64), shape - 1)
@@ -192,7 +195,7 @@ def under_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *,
     np.minimum.at(lowest, kc[:, 0] * shape[1] + kc[:, 1], hc)
     lowest[np.isinf(lowest)] = -np.inf  # a square the core does not occupy: nothing is under it
     kx = np.floor((fx - lo) / cell).astype(np.int64)
-    inside = np.all((kx >= 0) & (kx < shape), axis=1)
+    inside = rows_all((kx >= 0) & (kx < shape))
     out[inside] = hx[inside] < lowest[kx[inside, 0] * shape[1] + kx[inside, 1]]
     return out & (hx > hc.min())
 
@@ -223,7 +226,7 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
     if len(core_ids) == 0:
         return core_ids
     core_pos = positions.take(core_ids).astype(np.float64)
-    lo, hi = core_pos.min(axis=0), core_pos.max(axis=0)
+    lo, hi = col_bounds(core_pos)
     margin = (dilate + 1) * max(float((hi - lo).max()) / resolution, 1e-6)
     reach = margin if hull != "box" else margin + 0.5 * float(np.linalg.norm(hi - lo))  # the oriented box's corners
     cand, cand_pos = positions.in_box_positions(lo - reach, hi + reach)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from qg_dist.util.narrow import col_bounds
 from qg_dist.util.radix import stable_argsort
 
 
@@ -282,8 +283,8 @@ def _grid_reference(pts: np.ndarray, eps: float):
 
 def _grid(pts: np.ndarray, eps: float):
     """= ``_grid_reference``: the keys in a numba pass, a radix sort, the gather and the cell starts in another."""
-    lo = pts.min(axis=0)
-    idx_max = np.floor((pts.max(axis=0) - lo) / eps).astype(np.int64) + 1
+    lo, top = col_bounds(pts)
+    idx_max = np.floor((top - lo) / eps).astype(np.int64) + 1
     nx, ny, nz = (idx_max + 2).tolist()
     if float(nx) * ny * nz > 2**62:
         raise ValueError("eps is too small for the extent of the points (grid would overflow int64)")

@@ -18,6 +18,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from qg_dist.util.narrow import col_bounds
+
 
 def kth_neighbour_distance(points: np.ndarray, queries: np.ndarray, k: int, *, per_cell: float = 4.0) -> np.ndarray:
     """[m] float64: Euclidean distance from each of queries [m, 3] to its k-th nearest of points [n, 3]
@@ -31,8 +33,8 @@ def kth_neighbour_distance(points: np.ndarray, queries: np.ndarray, k: int, *, p
         return np.zeros(0)
     if n < k + 1:
         return np.full(len(q), np.inf)
-    lo = pts.min(axis=0)
-    ext = np.maximum(pts.max(axis=0) - lo, 1e-9)
+    lo, top = col_bounds(pts)
+    ext = np.maximum(top - lo, 1e-9)
     # cell edge for ~per_cell points per cell on a volume fill; clamp the grid to <= 8 n cells
     h = float(np.cbrt(np.prod(ext) * per_cell / n))
     h = max(h, float(ext.max()) / 2048.0, 1e-12)

@@ -45,9 +45,11 @@ def boundary_band(mask: np.ndarray, band: int) -> np.ndarray:
 
 @nb.njit(cache=True, nogil=True)
 def _square_dilate(m, band):
-    """m dilated by the (2 band + 1)^2 square (False outside): a window count along rows, then columns."""
+    """m dilated by the (2 band + 1)^2 square (False outside): a window count along each row, then one
+    along the columns kept for all columns at once while the rows are swept (row-major: each pass reads and
+    writes whole rows, so the column pass vectorises and never strides across the image)."""
     h, w = m.shape
-    rowgrown = np.zeros((h, w), np.bool_)
+    rowgrown = np.zeros((h, w), np.uint8)
     for i in range(h):
         count = 0  # True pixels in columns [j - band, j + band] of row i
         for j in range(min(band, w)):
@@ -59,16 +61,19 @@ def _square_dilate(m, band):
                 count -= m[i, j - band - 1]
             rowgrown[i, j] = count > 0
     out = np.zeros((h, w), np.bool_)
-    for j in range(w):
-        count = 0
-        for i in range(min(band, h)):
-            count += rowgrown[i, j]
-        for i in range(h):
-            if i + band < h:
-                count += rowgrown[i + band, j]
-            if i - band - 1 >= 0:
-                count -= rowgrown[i - band - 1, j]
-            out[i, j] = count > 0
+    count = np.zeros(w, np.int32)  # per column: rowgrown pixels in rows [i - band, i + band]
+    for i in range(min(band, h)):
+        for j in range(w):
+            count[j] += rowgrown[i, j]
+    for i in range(h):
+        if i + band < h:
+            for j in range(w):
+                count[j] += rowgrown[i + band, j]
+        if i - band - 1 >= 0:
+            for j in range(w):
+                count[j] -= rowgrown[i - band - 1, j]
+        for j in range(w):
+            out[i, j] = count[j] > 0
     return out
 
 

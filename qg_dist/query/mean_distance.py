@@ -37,6 +37,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from qg_dist.util.narrow import col_bounds, col_ptp, row_norm, rows_all
+
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def _weighted_mean_dist_soa(p, cx, cy, cz, weights, zero):
@@ -100,8 +102,8 @@ def exact_mean_distance(p: np.ndarray, f: np.ndarray) -> np.ndarray:
 def _flat(keys: np.ndarray) -> np.ndarray:
     """Integer voxel keys [k, 3] as one int64 each, x major: sorting them gives np.unique(axis=0)'s order,
     ~10x faster."""
-    lo = keys.min(axis=0)
-    span = keys.max(axis=0) - lo + 1
+    lo, top = col_bounds(keys)
+    span = top - lo + 1
     return ((keys[:, 0] - lo[0]) * span[1] + (keys[:, 1] - lo[1])) * span[2] + (keys[:, 2] - lo[2])
 
 
@@ -123,7 +125,7 @@ class VoxelSummary:
 
     @classmethod
     def for_points(cls, pts: np.ndarray, *, resolution: int = 64, max_voxels: int = 4096) -> "VoxelSummary":
-        ext = float(np.max(np.ptp(pts, axis=0))) if len(pts) else 1.0
+        ext = float(np.max(col_ptp(pts))) if len(pts) else 1.0
         return cls(max(ext, 1e-6) / resolution, max_voxels=max_voxels)
 
     def centres(self) -> np.ndarray:
@@ -140,7 +142,7 @@ class VoxelSummary:
         if len(pts) == 0:
             return
         keys = np.floor(pts / self.cell).astype(np.int64)
-        self.err_sum += float(np.linalg.norm(pts - (keys + 0.5) * self.cell, axis=1).sum())
+        self.err_sum += float(row_norm(pts - (keys + 0.5) * self.cell).sum())
         self._merge(keys, np.ones(len(pts)))
         self.n += len(pts)
         while len(self.keys) > self.max_voxels:
@@ -172,7 +174,7 @@ class VoxelSummary:
         old_centres = self.centres()
         self.cell *= 2.0
         new_keys = np.floor(old_centres / self.cell).astype(np.int64)
-        moved = np.linalg.norm(old_centres - (new_keys + 0.5) * self.cell, axis=1)
+        moved = row_norm(old_centres - (new_keys + 0.5) * self.cell)
         self.err_sum += float((moved * self.counts).sum())  # triangle inequality again: still a bound
         counts = self.counts
         self.keys, self.counts = np.empty((0, 3), np.int64), np.empty(0, np.float64)
@@ -185,8 +187,8 @@ class VoxelSummary:
         out = np.zeros(len(q), bool)
         if len(q) == 0 or len(self.keys) == 0:
             return out
-        kmin, kmax = self.keys.min(axis=0), self.keys.max(axis=0)
-        ok = np.all((q >= kmin - 1) & (q <= kmax + 1), axis=1)  # NaN rows fail this too
+        kmin, kmax = col_bounds(self.keys)
+        ok = rows_all((q >= kmin - 1) & (q <= kmax + 1))  # NaN rows fail this too
         q = q[ok].astype(np.int64)
         span = kmax - kmin + 3  # keys and their neighbours, shifted by one: all coordinates in [0, span)
 
@@ -221,7 +223,7 @@ class VoxelSummary:
         cnt = np.bincount(inv, weights=self.counts, minlength=g)
         cen = np.stack([np.bincount(inv, weights=self.counts * c[:, d], minlength=g) for d in range(3)], 1)
         cen /= cnt[:, None]
-        dist = np.linalg.norm(c - cen[inv], axis=1)
+        dist = row_norm(c - cen[inv])
         a = np.bincount(inv, weights=self.counts * dist, minlength=g)
         b = np.bincount(inv, weights=self.counts * dist * dist, minlength=g) / 2
         r = np.zeros(g)

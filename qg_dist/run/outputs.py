@@ -23,6 +23,7 @@ from qg_dist.query.positions import as_positions
 from qg_dist.query.views import RenderedView
 from qg_dist.scene.ply_write import write_ply
 from qg_dist.util.atomic import atomic_path, atomic_write_text
+from qg_dist.util.narrow import col_max, col_min
 from qg_dist.util.images import save_png, to_uint8
 from qg_dist.util.slug import slugify
 
@@ -44,7 +45,7 @@ def result_rows(res: QueryResult, positions, render_seconds: float = 0.0) -> lis
         p = positions.take(inst.ids).astype(np.float64)
         row = {"query": res.query, "rank": inst.rank, "gaussian_ids": inst.ids.astype(np.int64),
                "n_gaussians": len(inst.ids), "centroid": p.mean(axis=0).tolist(),
-               "bbox_min": p.min(axis=0).tolist(), "bbox_max": p.max(axis=0).tolist(),
+               "bbox_min": col_min(p).tolist(), "bbox_max": col_max(p).tolist(),
                "score": inst.score, "views_used": res.views_used}
         for s in STAGES:
             row[f"time_{s}_s"] = render_seconds if s == "render" else float(res.timings.get(s, 0.0))

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from qg_dist.util.narrow import col_bounds
+
 SH_C0 = 0.28209479177387814
 
 
@@ -92,7 +94,8 @@ class GaussianScene:
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Axis-aligned bounds of the centres, float64 [3] each."""
-        return self.positions.min(axis=0).astype(np.float64), self.positions.max(axis=0).astype(np.float64)
+        lo, hi = col_bounds(self.positions)
+        return lo.astype(np.float64), hi.astype(np.float64)
 
     @staticmethod
     def concatenate(parts: list["GaussianScene"]) -> "GaussianScene":

@@ -16,6 +16,7 @@ sorted array.
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 DENSE_FACTOR = 8  # a dense table when the largest id + 1 <= this many times the entries ...
@@ -40,13 +41,61 @@ def sorted_unique(a: np.ndarray) -> np.ndarray:
 
 def in_sorted(values: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
     """bool [m]: which of ``values`` occur in ``sorted_set`` (sorted ascending, unique); equal to
-    ``np.isin(values, sorted_set)``."""
+    ``np.isin(values, sorted_set)``. Integer ids go through ``_member``: each value's search starts where the
+    last one ended when the values increase (the stages hand each other sorted sets), galloping forward, so
+    m sorted values into k cost O(m log(k / m)) rather than O(m log k) (~3x faster on a category query's
+    consistency and scoring); other values by numpy's binary search."""
+    values = np.asarray(values)
+    sorted_set = np.asarray(sorted_set)
+    if len(sorted_set) == 0 or len(values) == 0:
+        return np.zeros(values.shape, bool)
+    if values.ndim == 1 and values.dtype.kind in "iu" and sorted_set.dtype.kind in "iu" \
+            and values.dtype.itemsize <= 8 and sorted_set.dtype.itemsize <= 8 \
+            and not (values.dtype.kind == "u" and values.dtype.itemsize == 8) \
+            and not (sorted_set.dtype.kind == "u" and sorted_set.dtype.itemsize == 8):
+        return _member(np.ascontiguousarray(values, np.int64), np.ascontiguousarray(sorted_set, np.int64))
+    return in_sorted_reference(values, sorted_set)
+
+
+def in_sorted_reference(values: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
+    """``in_sorted`` by numpy's binary search, one per value: the reference of ``_member``."""
     values = np.asarray(values)
     if len(sorted_set) == 0 or len(values) == 0:
         return np.zeros(values.shape, bool)
     pos = np.searchsorted(sorted_set, values)
     np.minimum(pos, len(sorted_set) - 1, out=pos)
     return sorted_set[pos] == values
+
+
+@nb.njit(cache=True, nogil=True)
+def _member(values, s):
+    """in_sorted for int64 values into the sorted unique int64 s: a galloping search from the last answer
+    while the values do not decrease, a fresh one where they do."""
+    n = s.shape[0]
+    out = np.zeros(values.shape[0], np.bool_)
+    lo = 0  # every s[j] with j < lo is < the current value
+    for i in range(values.shape[0]):
+        v = values[i]
+        if i > 0 and v < values[i - 1]:
+            lo = 0
+        if lo < n and s[lo] < v:
+            step = 1
+            hi = lo + 1
+            while hi < n and s[hi] < v:  # gallop: s[hi] < v, so everything up to hi is too
+                lo = hi + 1
+                step *= 2
+                hi = lo + step - 1
+            if hi > n:
+                hi = n
+            # the first index >= v lies in [lo, hi] (hi == n: past the end)
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if s[mid] < v:
+                    lo = mid + 1
+                else:
+                    hi = mid
+        out[i] = lo < n and s[lo] == v
+    return out
 
 
 def union_sorted(arrays: list[np.ndarray]) -> np.ndarray:
