@@ -246,6 +246,34 @@ def test_boundary_band_kernel_equals_its_reference_on_random_masks():
             np.testing.assert_array_equal(boundary_band(m, band), boundary_band_reference(m, band))
 
 
+def test_negative_weight_by_fitted_squares_equals_step_by_step_erosion():
+    from qg_dist.query.lift import negative_weight, negative_weight_reference
+
+    rng = np.random.default_rng(5)
+    for trial in range(400):
+        h, w = int(rng.integers(1, 60)), int(rng.integers(1, 60))
+        kind = trial % 4
+        if kind == 0:  # noise of any density
+            m = rng.random((h, w)) < rng.random()
+        elif kind == 1:  # a rectangle (thick, thin, a line, a pixel), touching the frame or not
+            m = np.zeros((h, w), bool)
+            a, b = sorted(rng.integers(0, h, 2))
+            c, d = sorted(rng.integers(0, w, 2))
+            m[a:b + 1, c:d + 1] = True
+        elif kind == 2:  # a disc
+            yy, xx = np.mgrid[:h, :w]
+            m = (yy - rng.uniform(0, h)) ** 2 + (xx - rng.uniform(0, w)) ** 2 < rng.uniform(0, 35) ** 2
+        else:  # full but for a few holes
+            m = np.ones((h, w), bool)
+            m[rng.integers(0, h, 4), rng.integers(0, w, 4)] = False
+        band = int(rng.integers(0, 16))
+        sub = m[1:, 1:] if trial % 3 == 0 else m  # crops of a larger mask are not contiguous
+        assert negative_weight(sub, band) == negative_weight_reference(sub, band), (trial, band)
+    solid = np.zeros((540, 960), bool)
+    solid[50:500, 100:900] = True
+    assert negative_weight(solid, 6) == negative_weight_reference(solid, 6) == 1.0
+
+
 def test_seen_merge_equals_binary_search_and_unsorted_ids_score_alike():
     from qg_dist.cameras.model import Camera
     from qg_dist.query.consistency import _seen, consistency, consistency_reference, view_mask

@@ -112,7 +112,56 @@ def negative_weight(mask: np.ndarray, band: int) -> float:
     """How much a view's pixels outside its mask count against Gaussians: 0 for a mask that is all boundary
     (its inscribed Chebyshev radius r <= band: its shape is uncertain by the band everywhere, so where the
     object lies beyond it is unknown), rising linearly to 1 at r >= 2 band (a mask thick enough that its
-    outline means something). Positive evidence always counts. Cost O(band * pixels)."""
+    outline means something). Positive evidence always counts. r is the number of 3x3 erosions (False
+    outside the image) the mask survives non-empty, capped at 2 band; k erosions leave a pixel exactly
+    where the (2k + 1)^2 square around it lies inside the image and the mask, which ``_square_fits`` finds
+    in one pass over run lengths that stops at the first such square: a thick mask is settled by the test
+    at k = 2 band, a thin one by k = band + 1, the rest by a bisection between (``negative_weight_reference``
+    erodes step by step)."""
+    m = np.asarray(mask, bool)
+    if band <= 0:
+        return 1.0
+    if m.size == 0 or not _square_fits(m, 1):
+        return 0.0  # r = 0
+    if _square_fits(m, 2 * band):
+        return 1.0
+    if not _square_fits(m, band + 1):
+        return 0.0
+    lo, hi = band + 1, 2 * band  # r >= lo, r < hi
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if _square_fits(m, mid):
+            lo = mid
+        else:
+            hi = mid
+    return float(np.clip((lo - band) / band, 0.0, 1.0))
+
+
+@nb.njit(cache=True, nogil=True)
+def _square_fits(m, k):
+    """Whether some (2k + 1)^2 square of pixels lies inside the image and ``m`` (= k 3x3 erosions of m,
+    False outside the image, leave a pixel): per row the run of True ending at each column, per column the
+    run of rows whose run there reaches 2k + 1."""
+    h, w = m.shape
+    side = 2 * k + 1
+    if side > h or side > w:
+        return False
+    tall = np.zeros(w, np.int32)  # per column: consecutive rows so far whose row run there is >= side
+    for i in range(h):
+        run = 0
+        for j in range(w):
+            run = run + 1 if m[i, j] else 0
+            if run >= side:
+                tall[j] += 1
+                if tall[j] >= side:
+                    return True
+            else:
+                tall[j] = 0
+    return False
+
+
+def negative_weight_reference(mask: np.ndarray, band: int) -> float:
+    """``negative_weight`` by erosion, one 3x3 step at a time: the reference."""
     m = np.asarray(mask, bool)
     if band <= 0:
         return 1.0

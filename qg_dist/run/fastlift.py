@@ -19,7 +19,7 @@ uses this. Here:
 * the votes are ``np.unique`` of the max-weight ids under the mask's and the band's pixels.
 
 Equal to ``of_view`` field by field (tests/test_serve_warm.py checks random masks, bands and masks on the
-frame's edge against it). Cost O(band * box area + mask log mask) per view.
+frame's edge against it). Cost O(box area * log band + mask log mask) per view.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def _counts(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def candidates_of_mask(v: RenderedView, mask: np.ndarray, totals: ViewTotals | None = None, *,
                        band: int = 0) -> ViewCandidates:
-    """``ViewCandidates.of_view(v, mask, totals, band=band)``, in time O(band * box + mask log mask)."""
+    """``ViewCandidates.of_view(v, mask, totals, band=band)``, in time O(box * log band + mask log mask)."""
     mask = np.asarray(mask, bool)
     if v.max_id.shape != mask.shape:
         raise ValueError(f"mask shape {mask.shape} differs from the max-weight map's {v.max_id.shape}")
