@@ -115,18 +115,16 @@ def negative_weight(mask: np.ndarray, band: int) -> float:
     outline means something). Positive evidence always counts. r is the number of 3x3 erosions (False
     outside the image) the mask survives non-empty, capped at 2 band; k erosions leave a pixel exactly
     where the (2k + 1)^2 square around it lies inside the image and the mask, which ``_square_fits`` finds
-    in one pass over run lengths that stops at the first such square: a thick mask is settled by the test
-    at k = 2 band, a thin one by k = band + 1, the rest by a bisection between (``negative_weight_reference``
+    in one pass over run lengths that stops at the first such square: a thin mask is settled by the test
+    at k = band + 1, a thick one by k = 2 band (both passes stop early), the rest by a bisection between (``negative_weight_reference``
     erodes step by step)."""
     m = np.asarray(mask, bool)
     if band <= 0:
         return 1.0
-    if m.size == 0 or not _square_fits(m, 1):
-        return 0.0  # r = 0
+    if m.size == 0 or not _square_fits(m, band + 1):
+        return 0.0  # r <= band
     if _square_fits(m, 2 * band):
         return 1.0
-    if not _square_fits(m, band + 1):
-        return 0.0
     lo, hi = band + 1, 2 * band  # r >= lo, r < hi
     while hi - lo > 1:
         mid = (lo + hi) // 2
