@@ -33,7 +33,8 @@ def test_narrow_reductions_keep_numpys_nan_and_empty_behaviour_and_other_shapes(
         col_min(np.zeros((0, 3)))
     assert np.array_equal(col_max(np.arange(5)), np.arange(5).max(axis=0))  # 1-D: numpy's answer
     wide = np.random.default_rng(0).normal(size=(4, 17))
-    assert np.array_equal(col_mean(wide), wide.mean(axis=0)) and np.array_equal(row_norm(wide), np.linalg.norm(wide, axis=1))
+    assert np.array_equal(col_mean(wide), wide.mean(axis=0))
+    assert np.array_equal(row_norm(wide), np.linalg.norm(wide, axis=1))
     assert rows_all(np.ones((3, 0), bool)).tolist() == [True, True, True]
     for d in range(1, 8):  # rows numpy sums term by term
         x = np.random.default_rng(d).normal(size=(20_000, d)) * 1e3

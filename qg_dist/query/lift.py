@@ -116,8 +116,8 @@ def negative_weight(mask: np.ndarray, band: int) -> float:
     outside the image) the mask survives non-empty, capped at 2 band; k erosions leave a pixel exactly
     where the (2k + 1)^2 square around it lies inside the image and the mask, which ``_square_fits`` finds
     in one pass over run lengths that stops at the first such square: a thin mask is settled by the test
-    at k = band + 1, a thick one by k = 2 band (both passes stop early), the rest by a bisection between (``negative_weight_reference``
-    erodes step by step)."""
+    at k = band + 1, a thick one by k = 2 band (both passes stop early), the rest by a bisection between
+    (``negative_weight_reference`` erodes step by step)."""
     m = np.asarray(mask, bool)
     if band <= 0:
         return 1.0

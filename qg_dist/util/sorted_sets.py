@@ -45,16 +45,15 @@ def in_sorted(values: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
     last one ended when the values increase (the stages hand each other sorted sets), galloping forward, so
     m sorted values into k cost O(m log(k / m)) rather than O(m log k) (~3x faster on a category query's
     consistency and scoring); other values by numpy's binary search."""
-    values = np.asarray(values)
-    sorted_set = np.asarray(sorted_set)
-    if len(sorted_set) == 0 or len(values) == 0:
-        return np.zeros(values.shape, bool)
-    if values.ndim == 1 and values.dtype.kind in "iu" and sorted_set.dtype.kind in "iu" \
-            and values.dtype.itemsize <= 8 and sorted_set.dtype.itemsize <= 8 \
-            and not (values.dtype.kind == "u" and values.dtype.itemsize == 8) \
-            and not (sorted_set.dtype.kind == "u" and sorted_set.dtype.itemsize == 8):
+    values, sorted_set = np.asarray(values), np.asarray(sorted_set)
+    if values.ndim == 1 and _fits_int64(values.dtype) and _fits_int64(sorted_set.dtype):
         return _member(np.ascontiguousarray(values, np.int64), np.ascontiguousarray(sorted_set, np.int64))
     return in_sorted_reference(values, sorted_set)
+
+
+def _fits_int64(dtype: np.dtype) -> bool:
+    """Integers int64 holds exactly: every signed kind, unsigned up to 32 bits."""
+    return dtype.kind == "i" or (dtype.kind == "u" and dtype.itemsize < 8)
 
 
 def in_sorted_reference(values: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
