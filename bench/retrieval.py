@@ -128,12 +128,37 @@ def pick_queries(instances, k: int) -> list[tuple[str, str]]:
     return out
 
 
-def make_segmenter(mask: str, inst, source, sam):
+class MinScore:
+    """The experiment arm ``--sam-min-score TAU``: a SAM mask whose predicted IoU is below TAU is emptied (the
+    view then holds no evidence for that query, as a dropped mask). Measured, not a product option:
+    BENCHMARKS.md, "2026-12-24 night"."""
+
+    def __init__(self, inner, tau: float):
+        self.inner, self.tau = inner, tau
+        self.name = f"{inner.name}-min{tau:g}"
+        for hook in ("channels", "accept", "missing", "vocabulary"):
+            if hasattr(inner, hook):
+                setattr(self, hook, getattr(inner, hook))
+
+    def segment(self, views, text):
+        from qg_dist.segment.base import SegResult
+
+        return [SegResult(np.zeros_like(r.mask), r.score) if r.score is not None and r.score < self.tau else r
+                for r in self.inner.segment(views, text)]
+
+
+def make_segmenter(mask: str, inst, source, sam, min_score: float = 0.0):
     if mask == "sam":
         from qg_dist.segment.sam_refine import SamFromMasks
 
-        return SamFromMasks(AnnotationSegmenter(inst, render_masks=source_masks(source)), sam)
+        seg = SamFromMasks(AnnotationSegmenter(inst, render_masks=source_masks(source)), sam)
+        return MinScore(seg, min_score) if min_score > 0 else seg
     return AnnotationSegmenter(inst, degradation=MASKS[mask], render_masks=source_masks(source))
+
+
+def seg_key(mask: str, min_score: float = 0.0) -> str:
+    """The run cache's key of a mask model's candidates (the experiment arm keeps its own)."""
+    return f"bench-{mask}" + (f"-min{min_score:g}" if mask == "sam" and min_score > 0 else "")
 
 
 MIN_GT_PX = 50  # held-out pixels below which a query's 2D IoU measures nothing (module docstring)
@@ -157,9 +182,10 @@ def run_regime(name: str, r: Regime, args, cfg: Config, sam) -> list[dict]:
     cache = RunCache(d / "cache", source.identity(), backend=cfg.render.backend)
     rows = []
     for mask in args.masks:
-        seg = make_segmenter(mask, inst, source, sam)
+        seg = make_segmenter(mask, inst, source, sam, args.sam_min_score)
         t0 = time.perf_counter()
-        with QuerySession(source, cams, cfg, seg, run_cache=cache, seg_key=f"bench-{mask}") as s:
+        key = seg_key(mask, args.sam_min_score)
+        with QuerySession(source, cams, cfg, seg, run_cache=cache, seg_key=key) as s:
             results, _ = s.run_batch(texts, Path(args.data) / name / "out" / mask, progress=False)
         secs = time.perf_counter() - t0
         preds = [np.unique(np.concatenate([i.ids for i in res.instances])) if res.instances else np.zeros(0, np.int64)
@@ -272,6 +298,8 @@ def main() -> None:
     ap.add_argument("--stages", action="store_true", help="also the 2D IoU after each stage")
     ap.add_argument("--config", help="config TOML for the query (default: the dataclass defaults)")
     ap.add_argument("--set", action="append", default=[], help="SECTION.KEY=VALUE overrides")
+    ap.add_argument("--sam-min-score", type=float, default=0.0, metavar="TAU",
+                    help="experiment: empty every SAM mask whose predicted IoU is below TAU (0: off)")
     ap.add_argument("--data", default=str(ROOT / "bench" / "out" / "retrieval"))
     ap.add_argument("--out", help="append the markdown tables to this file")
     ap.add_argument("--json", help="append one JSON row per (regime, mask, query) to this file")
