@@ -31,7 +31,7 @@ from qg_dist.run.cache import RunCache  # noqa: E402
 from qg_dist.run.session import QuerySession  # noqa: E402
 from qg_dist.scene.labels import read_instances  # noqa: E402
 from qg_dist.segment.annotations import AnnotationSegmenter, source_masks  # noqa: E402
-from qg_dist.segment.sam_refine import SamFromMasks  # noqa: E402
+from qg_dist.segment.sam_refine import SamFromMasks, mask_box  # noqa: E402
 from qg_dist.sources import open_source  # noqa: E402
 
 GROW = (0, 1, 2, 4)
@@ -50,6 +50,8 @@ class Recording(SamFromMasks):
         super().__init__(base, sam)
         self.cls, self.rows = cls, []
 
+    refine = False  # also the mask after one refinement pass (the box again, the first mask's logits as input)
+
     def segment(self, views, text):
         truth = self.base.segment(views, text)
         out = super().segment(views, text)
@@ -60,6 +62,10 @@ class Recording(SamFromMasks):
             ys, xs = np.nonzero(m)
             row = {"text": text, "class": self.cls[text], "view": v.name, "score": float(o.score),
                    "iou": iou(m, o.mask), "px": int(m.sum()), "sam_px": int(np.count_nonzero(o.mask))}
+            if self.refine:
+                emb = self.sam.embed(v.image)  # an LRU hit: SamFromMasks embedded it
+                first = self.sam.predict(emb, box=mask_box(m))
+                row["refined"] = iou(m, self.sam.predict(emb, box=mask_box(m), mask_input=first.low_res).mask)
             for g in GROW:
                 box = np.zeros_like(m)
                 box[max(0, ys.min() - g):ys.max() + 1 + g, max(0, xs.min() - g):xs.max() + 1 + g] = True
@@ -99,10 +105,11 @@ def regime_rows(name: str, data: Path, sam, queries: int) -> list[dict]:
 
 
 def table(rows: list[dict]) -> list[str]:
+    refined = bool(rows) and "refined" in rows[0]
     out = ["| group | masks | true IoU | predicted IoU | Pearson | Spearman | "
            + " | ".join(f"true IoU, predicted in [{a:g}, {min(b, 1):g}{']' if b > 1 else ')'} (n)" for a, b in BANDS)
-           + " | " + " | ".join(f"cut to box +{g} px" for g in GROW) + " |",
-           "|---|---:|---:|---:|---:|---:|" + "---:|" * (len(BANDS) + len(GROW))]
+           + " | " + " | ".join(f"cut to box +{g} px" for g in GROW) + (" | refined once" if refined else "") + " |",
+           "|---|---:|---:|---:|---:|---:|" + "---:|" * (len(BANDS) + len(GROW) + bool(refined))]
     groups = defaultdict(list)
     for r in rows:
         groups[r["regime"]].append(r)
@@ -118,8 +125,9 @@ def table(rows: list[dict]) -> list[str]:
             m = (s >= a) & (s < b)
             bands.append(f"{t[m].mean():.3f} ({m.sum()})" if m.any() else "-")
         clips = [f"{np.mean([r[f'clip{k}'] for r in rs]):.3f}" for k in GROW]
+        refined = [f"{np.mean([r['refined'] for r in rs]):.3f}"] if "refined" in rs[0] else []
         out.append(f"| {g} | {len(rs)} | {t.mean():.3f} | {s.mean():.3f} | {pe:.2f} | {sp:.2f} | "
-                   + " | ".join(bands) + " | " + " | ".join(clips) + " |")
+                   + " | ".join(bands + clips + refined) + " |")
     return out
 
 
@@ -129,10 +137,14 @@ def main() -> None:
     ap.add_argument("--queries", type=int, default=30)
     ap.add_argument("--data", default=str(ROOT / "bench" / "out" / "retrieval"))
     ap.add_argument("--md", help="append the report here")
+    ap.add_argument("--refine", action="store_true",
+                    help="also the true IoU after one refinement pass (the box again, the first mask's low-res "
+                         "logits as mask_input: SAM's own iterative refinement)")
     args = ap.parse_args()
     from qg_dist.segment.sam_onnx import SamOnnx
 
     sam = SamOnnx(R.sam_model_dir(), cache_size=256)
+    Recording.refine = args.refine
     t0 = time.perf_counter()
     rows = []
     for name in args.regimes:
@@ -140,7 +152,7 @@ def main() -> None:
         print(f"[{name}] {sum(r['regime'] == name for r in rows)} masks", flush=True)
     split = {R.REGIMES[n].split for n in args.regimes}
     lines = [f"## SAM's predicted IoU against the true mask IoU ({time.strftime('%Y-%m-%d')})", "",
-             f"`python bench/sam_confidence.py --regimes {' '.join(args.regimes)}` ({'/'.join(sorted(split))} "
+             f"`python bench/sam_confidence.py --regimes {' '.join(args.regimes)}{' --refine' if args.refine else ''}` ({'/'.join(sorted(split))} "
              f"regimes; {time.perf_counter() - t0:.0f} s). One row per group of (query, view) masks: the SAM mask "
              "prompted with the true mask's box.", ""] + table(rows) + [""]
     text = "\n".join(lines)
