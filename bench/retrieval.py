@@ -134,9 +134,11 @@ class MinScore:
     BENCHMARKS.md, "2026-12-24 night"."""
 
     def __init__(self, inner, tau: float):
+        from qg_dist.segment.sam_refine import BASE_HOOKS
+
         self.inner, self.tau = inner, tau
         self.name = f"{inner.name}-min{tau:g}"
-        for hook in ("channels", "accept", "missing", "vocabulary"):
+        for hook in BASE_HOOKS:
             if hasattr(inner, hook):
                 setattr(self, hook, getattr(inner, hook))
 
@@ -186,7 +188,8 @@ def run_regime(name: str, r: Regime, args, cfg: Config, sam) -> list[dict]:
         t0 = time.perf_counter()
         key = seg_key(mask, args.sam_min_score)
         with QuerySession(source, cams, cfg, seg, run_cache=cache, seg_key=key) as s:
-            results, _ = s.run_batch(texts, Path(args.data) / name / "out" / mask, progress=False)
+            out = Path(args.data) / name / "out" / key.removeprefix("bench-")
+            results, _ = s.run_batch(texts, out, progress=False)
         secs = time.perf_counter() - t0
         preds = [np.unique(np.concatenate([i.ids for i in res.instances])) if res.instances else np.zeros(0, np.int64)
                  for res in results]

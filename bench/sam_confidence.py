@@ -8,8 +8,8 @@ arm of bench/retrieval.py), SAM's predicted IoU, and the mask's real IoU with th
 Reports per regime and class: the mean true IoU, the mean predicted IoU, their Pearson and Spearman
 correlations, the true IoU per band of predicted IoU, and the true IoU after cutting the SAM mask to its
 prompt box grown by 0, 1, 2 and 4 px (does SAM leak outside the box it was given?). The views are the
-regime's query views as ``QuerySession`` renders them (the candidates are kept under their own run-cache key,
-so the retrieval arms' caches are untouched).
+regime's query views as ``QuerySession`` renders them, without a run cache (the retrieval arms' caches are
+neither read nor written).
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ import retrieval as R  # noqa: E402  (bench/retrieval.py: the regimes, the queri
 
 from qg_dist.cameras.inria_json import read_cameras_json  # noqa: E402
 from qg_dist.config import Config  # noqa: E402
-from qg_dist.run.cache import RunCache  # noqa: E402
 from qg_dist.run.session import QuerySession  # noqa: E402
 from qg_dist.scene.labels import read_instances  # noqa: E402
 from qg_dist.segment.annotations import AnnotationSegmenter, source_masks  # noqa: E402
@@ -46,11 +45,10 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
 class Recording(SamFromMasks):
     """SamFromMasks that keeps, per non-empty true mask, the SAM mask's score and its IoU with the truth."""
 
-    def __init__(self, base, sam, cls: dict):
+    def __init__(self, base, sam, cls: dict, *, refine: bool = False):
         super().__init__(base, sam)
         self.cls, self.rows = cls, []
-
-    refine = False  # also the mask after one refinement pass (the box again, the first mask's logits as input)
+        self.refine = refine  # also the mask after one refinement pass (the box again, the first mask's logits)
 
     def segment(self, views, text):
         truth = self.base.segment(views, text)
@@ -64,8 +62,9 @@ class Recording(SamFromMasks):
                    "iou": iou(m, o.mask), "px": int(m.sum()), "sam_px": int(np.count_nonzero(o.mask))}
             if self.refine:
                 emb = self.sam.embed(v.image)  # an LRU hit: SamFromMasks embedded it
-                first = self.sam.predict(emb, box=mask_box(m))
-                row["refined"] = iou(m, self.sam.predict(emb, box=mask_box(m), mask_input=first.low_res).mask)
+                box = mask_box(m)
+                first = self.sam.predict(emb, box=box)
+                row["refined"] = iou(m, self.sam.predict(emb, box=box, mask_input=first.low_res).mask)
             for g in GROW:
                 box = np.zeros_like(m)
                 box[max(0, ys.min() - g):ys.max() + 1 + g, max(0, xs.min() - g):xs.max() + 1 + g] = True
@@ -85,7 +84,7 @@ def corr(a, b) -> tuple[float, float]:
     return float(np.corrcoef(a, b)[0, 1]), float(np.corrcoef(rank(a), rank(b))[0, 1])
 
 
-def regime_rows(name: str, data: Path, sam, queries: int) -> list[dict]:
+def regime_rows(name: str, data: Path, sam, queries: int, refine: bool = False) -> list[dict]:
     d = data / name
     if not (d / "cameras.json").is_file():
         raise SystemExit(f"{d}: no scene (run bench/retrieval.py --regimes {name} first)")
@@ -93,12 +92,11 @@ def regime_rows(name: str, data: Path, sam, queries: int) -> list[dict]:
     _, inst = read_instances(d / "instances.json")
     cams = read_cameras_json(d / "cameras.json")
     picked = R.pick_queries(inst, queries)
-    seg = Recording(AnnotationSegmenter(inst, render_masks=source_masks(source)), sam, dict(picked))
-    cfg = Config()
-    cache = RunCache(d / "cache", source.identity(), backend=cfg.render.backend)
-    # a key of its own and of this run: the segmenter must run (cached candidates would skip it)
-    with QuerySession(source, cams, cfg, seg, run_cache=cache, seg_key=f"sam-confidence-{time.time_ns()}") as s:
-        s.candidates([q for q, _ in picked], progress=False)
+    seg = Recording(AnnotationSegmenter(inst, render_masks=source_masks(source)), sam, dict(picked), refine=refine)
+    # no run cache: the segmenter must run (cached candidates would skip it) and nothing is left behind; the
+    # views are rendered again, a small part of SAM's time
+    with QuerySession(source, cams, Config(), seg) as s:
+        s.candidates([q for q, _ in picked], progress=True)
     for r in seg.rows:
         r["regime"] = name
     return seg.rows
@@ -144,11 +142,10 @@ def main() -> None:
     from qg_dist.segment.sam_onnx import SamOnnx
 
     sam = SamOnnx(R.sam_model_dir(), cache_size=256)
-    Recording.refine = args.refine
     t0 = time.perf_counter()
     rows = []
     for name in args.regimes:
-        rows += regime_rows(name, Path(args.data), sam, args.queries)
+        rows += regime_rows(name, Path(args.data), sam, args.queries, args.refine)
         print(f"[{name}] {sum(r['regime'] == name for r in rows)} masks", flush=True)
     split = {R.REGIMES[n].split for n in args.regimes}
     lines = [f"## SAM's predicted IoU against the true mask IoU ({time.strftime('%Y-%m-%d')})", "",
