@@ -7,7 +7,7 @@ import pytest
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from qg_dist.query.knn import kth_neighbour_distance
+from qg_dist.query.knn import kth_neighbour_distance, nearest_within
 from qg_dist.query.voxels import dilate, fill_holes
 
 
@@ -32,6 +32,27 @@ def test_kth_neighbour_distance_equals_ckdtree(k):
         want = cKDTree(pts).query(q, k=k + 1)[0]
         want = want[:, k] if want.ndim == 2 else want
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_nearest_within_equals_the_unbounded_search(seed):
+    """The bounded search (phase 1's join) gives the unbounded nearest distance wherever it is <= radius and
+    inf elsewhere, bit for bit, for queries near, far (across a city) and exactly at the radius."""
+    rng = np.random.default_rng(seed)
+    for name, pts in _clouds(rng):
+        span = np.ptp(pts, 0) + 1
+        far = pts.max(0) + span * (1 + 5 * rng.random((200, 3)))  # beyond the box, as other clusters are
+        near = pts[rng.choice(len(pts), 300)] + 0.05 * span * rng.normal(size=(300, 3))
+        q = np.concatenate([near, far, pts[:20]])
+        full = kth_neighbour_distance(pts, q, 0)
+        for radius in (0.0, float(np.quantile(full, 0.3)), float(np.quantile(full, 0.7)), float(full.max()),
+                       float(full[5])):  # full[5]: a query exactly at the radius
+            got = nearest_within(pts, q, radius)
+            want = np.where(full <= radius, full, np.inf)
+            np.testing.assert_array_equal(got, want, err_msg=f"{name} radius {radius}")
+        assert np.isinf(nearest_within(pts, far, 0.01 * float(span.min()))).all()
+    with pytest.raises(ValueError):
+        nearest_within(pts, pts, -1.0)
 
 
 def test_kth_neighbour_distance_edges():

@@ -49,7 +49,7 @@ import numpy as np
 
 from qg_dist.config import QueryConfig
 from qg_dist.query.dbscan import dbscan
-from qg_dist.query.knn import kth_neighbour_distance
+from qg_dist.query.knn import kth_neighbour_distance, nearest_within
 from qg_dist.util.threads import thread_map
 
 
@@ -159,7 +159,8 @@ def _join_touching(points: np.ndarray, labels: np.ndarray, chosen: np.ndarray, v
         cand = np.concatenate([others[c] for c in keys])
         owner = np.repeat(np.arange(len(keys)), [len(others[c]) for c in keys])
         near = np.full(len(keys), np.inf)
-        np.minimum.at(near, owner, kth_neighbour_distance(points[np.concatenate(members)], points[cand], 0))
+        # only d <= eps is asked of near: the bounded search gives the same answers
+        np.minimum.at(near, owner, nearest_within(points[np.concatenate(members)], points[cand], eps))
         join = [c for c, d in zip(keys, near) if d <= eps]
         if parts is not None:
             join += [c for c, d in zip(keys, near) if d > eps and _mask_joined(parts, member_labels, c, quorum)]

@@ -3,12 +3,18 @@
     d = kth_neighbour_distance(points, queries, k)   # [m] float64, distance from each query to its k-th
                                                      # nearest point (a query that is itself a point counts
                                                      # itself as its 0-th neighbour, as cKDTree does)
+    d = nearest_within(points, queries, radius)      # the nearest distance where it is <= radius, else inf
 
 The points are bucketed on a grid of about ``per_cell`` points per occupied cell; each query visits shells of
 cells around its own, nearest first, and stops once it holds k + 1 candidates no farther than the radius the
 visited shells cover, so the answer is exact (tested against scipy's cKDTree). It replaces a cKDTree whose
 import alone (scipy.spatial, ~0.6 s) was a tenth of a warm query. Memory: O(n) for the sorted points and
 their cell keys, O(cells) offsets with cells <= 8 n; time ~ O(m k) for points spread over surfaces.
+
+With a ``radius`` (``nearest_within``), a query farther than it from the points' bounding box is answered at
+once and the others stop once the shells cover it. Without one, a query far from every point walks shells
+out to the whole grid: phase 1's join (qg_dist/query/cluster.py) asks whether any point of each other
+cluster, some across the city, lies within eps of C1, and walking that way took 1.3 s of a warm 10^7 query.
 """
 
 from __future__ import annotations
@@ -21,9 +27,11 @@ from numba import njit, prange
 from qg_dist.util.narrow import col_bounds
 
 
-def kth_neighbour_distance(points: np.ndarray, queries: np.ndarray, k: int, *, per_cell: float = 4.0) -> np.ndarray:
+def kth_neighbour_distance(points: np.ndarray, queries: np.ndarray, k: int, *, per_cell: float = 4.0,
+                           radius: float = math.inf) -> np.ndarray:
     """[m] float64: Euclidean distance from each of queries [m, 3] to its k-th nearest of points [n, 3]
-    (k >= 0; k = 0 is the nearest). inf where fewer than k + 1 points exist."""
+    (k >= 0; k = 0 is the nearest). inf where fewer than k + 1 points exist, and (``radius``) where that
+    distance exceeds ``radius``: the distances within it are the same as without it."""
     pts = np.ascontiguousarray(points, np.float64).reshape(-1, 3)
     q = np.ascontiguousarray(queries, np.float64).reshape(-1, 3)
     if k < 0:
@@ -42,7 +50,15 @@ def kth_neighbour_distance(points: np.ndarray, queries: np.ndarray, k: int, *, p
         h *= 1.5
     dims = (np.floor(ext / h) + 1).astype(np.int64)
     sorted_pts, start = _bucket(pts, lo, float(h), dims)
-    return _kth(sorted_pts, start, dims, lo, h, q, int(k))
+    return _kth(sorted_pts, start, dims, lo, top, h, q, int(k), float(radius))
+
+
+def nearest_within(points: np.ndarray, queries: np.ndarray, radius: float) -> np.ndarray:
+    """[m] float64: the distance from each query to its nearest point where it is <= ``radius``, else inf
+    (= ``np.where(d <= radius, d, inf)`` of ``kth_neighbour_distance(points, queries, 0)``, the same values)."""
+    if not radius >= 0:
+        raise ValueError(f"radius must be >= 0, got {radius}")
+    return kth_neighbour_distance(points, queries, 0, radius=radius)
 
 
 def bucket_reference(pts: np.ndarray, lo: np.ndarray, h: float, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -81,14 +97,24 @@ def _bucket(pts, lo, h, dims):
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def _kth(pts, start, dims, lo, h, q, k):
+def _kth(pts, start, dims, lo, top, h, q, k, radius):
     m = q.shape[0]
     out = np.empty(m)
     nx, ny, nz = dims[0], dims[1], dims[2]
     rmax = max(nx, max(ny, nz))
+    # a margin against rounding: nothing within ``radius`` is ever skipped (the kept distances are exact)
+    reach = radius * (1.0 + 1e-9) + 1e-300
     for i in prange(m):
         best = np.full(k + 1, np.inf)  # squared distances, ascending
         qx, qy, qz = q[i, 0], q[i, 1], q[i, 2]
+        if reach < np.inf:  # every point lies in the box [lo, top]: farther than reach from it, none is near
+            gap = 0.0
+            for d, x in ((0, qx), (1, qy), (2, qz)):
+                g = max(lo[d] - x, x - top[d], 0.0)
+                gap += g * g
+            if gap > reach * reach:
+                out[i] = np.inf
+                continue
         cx = min(max(int(math.floor((qx - lo[0]) / h)), 0), nx - 1)
         cy = min(max(int(math.floor((qy - lo[1]) / h)), 0), ny - 1)
         cz = min(max(int(math.floor((qz - lo[2]) / h)), 0), nz - 1)
@@ -126,5 +152,8 @@ def _kth(pts, start, dims, lo, h, q, k):
             cover = r * h - slack
             if best[k] < np.inf and cover > 0.0 and best[k] <= cover * cover:
                 break
-        out[i] = math.sqrt(best[k])
+            if cover > reach:  # what is left lies beyond the radius
+                break
+        d = math.sqrt(best[k])
+        out[i] = d if d <= radius else np.inf
     return out
