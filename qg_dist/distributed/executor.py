@@ -303,8 +303,12 @@ class RayExecutor:
             memory=budget.compositor_memory(max(c.width * c.height for c in batch), nch), max_retries=3)
         results: dict[int, object] = {}
         pending_c: dict = {}
+        here = cull and not image  # small label windows: folded here, no compositor task waits for a worker
         for v, cam in enumerate(batch):
             order = [int(t) for t in camera_order(self.store.tree, cam) if (v, int(t)) in part]
+            if here:
+                results[v] = composite_view(cam.height, cam.width, [part[(v, t)] for t in order], nch, image)
+                continue
             r = comp.remote(cam.height, cam.width, [part[(v, t)] for t in order], nch, image)  # refs nested
             pending_c[r] = v
             if len(pending_c) >= self.max_in_flight:
