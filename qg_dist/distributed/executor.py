@@ -7,7 +7,9 @@ Data flow for a batch of views (``render_views``)::
                  with the batch's channels (annotations label sets) blended in the same pass
                  -> one object per (view, tile) partial, in the object store
     compositor tasks: per view, fold that view's partials in kd front-to-back order (exact, = render_store),
-                 threshold the channels into coverage masks, bit-packed
+                 threshold the channels into coverage masks, bit-packed (the small label windows of a
+                 channel-only pass are folded in the driver: their partials are small, and a task of a new
+                 job would wait ~1 s for a worker process to start)
     driver: rgb / max_id / max_weight (and masks) per view -> RenderedView
 
 A spec of more channels than one pass carries goes through further channel-only passes on the actors;
