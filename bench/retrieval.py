@@ -134,13 +134,11 @@ class MinScore:
     BENCHMARKS.md, "2026-12-24 night"."""
 
     def __init__(self, inner, tau: float):
-        from qg_dist.segment.sam_refine import BASE_HOOKS
+        from qg_dist.segment.sam_refine import forward_hooks
 
         self.inner, self.tau = inner, tau
         self.name = f"{inner.name}-min{tau:g}"
-        for hook in BASE_HOOKS:
-            if hasattr(inner, hook):
-                setattr(self, hook, getattr(inner, hook))
+        forward_hooks(self, inner)
 
     def segment(self, views, text):
         from qg_dist.segment.base import SegResult

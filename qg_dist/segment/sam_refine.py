@@ -31,6 +31,14 @@ from qg_dist.segment.sam_onnx import SamOnnx
 BASE_HOOKS = ("channels", "accept", "missing", "vocabulary")
 
 
+def forward_hooks(wrapper, base) -> None:
+    """Give ``wrapper`` (a segmenter around ``base``) the optional hooks of ``BASE_HOOKS`` that ``base`` has,
+    so the query run treats the wrapper as it would the base (its label channels, its vocabulary)."""
+    for hook in BASE_HOOKS:
+        if hasattr(base, hook):
+            setattr(wrapper, hook, getattr(base, hook))
+
+
 def mask_box(mask: np.ndarray) -> tuple[float, float, float, float]:
     """The box prompt for a non-empty mask [H, W] bool whose pixels span columns a..b and rows c..d:
     (a + 0.5, c + 0.5, b + 0.5, d + 0.5) in continuous pixel coordinates, the centres of the extreme pixels.
@@ -68,9 +76,7 @@ class SamFromMasks:
     def __init__(self, base, sam: SamOnnx):
         self.base, self.sam = base, sam
         self.name = f"{base.name}+sam"
-        for hook in BASE_HOOKS:
-            if hasattr(base, hook):
-                setattr(self, hook, getattr(base, hook))
+        forward_hooks(self, base)
 
     def segment(self, views: Sequence[SegView], text: str) -> list[SegResult]:
         out = []
