@@ -20,8 +20,9 @@ blocks; "tile" in this package means a kd-tree tile of a store):
 6. ``blend``: bins in parallel (largest lists first, round robin over chunks); per bin the splats are
    walked front to back, each over the rows of its rect that meet its ellipse; a row is one branch-free
    loop over 4, 8 or 16 lanes (``_blend_row``: pixels outside the rect, outside the ellipse or already done
-   are masked, not branched on), which LLVM vectorises: ~40% less blend time than a scalar loop over the
-   row's exact span. The bin stops once all its pixels are done.
+   are masked, not branched on; each width its own loop of constant trip count), which LLVM vectorises:
+   ~40% less blend time than a scalar loop over the row's exact span. The bin stops once all its pixels
+   are done.
 
 Memory: O(N) per-Gaussian arrays, O(pairs) int32 bin lists and the output images; per thread one bin of
 state (a flat float64 array of 11 x 256 slots, plus 256 x F feature sums when F > 1). Never N x pixels. Precision: geometry, sort keys and conics float64, the rest of a splat record
@@ -482,17 +483,10 @@ _S_NSLOT = 11  # _S_F0: the feature sums when there is exactly one channel (else
 # may contribute there (1 but where a clipped splat's depth point leaves its cell)
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kkf, f0):
-    """Splat over bin row ``ly``: the pixels in [lx0, lx1] whose slot _S_IN is non-zero take part. One
-    branch-free loop over a window of 4, 8 or 16 lanes covering [lx0, lx1] (a third of the rows span <= 8
-    pixels: 20% less blend time than always 16), which LLVM vectorises. The weights land in slot _S_W (over
-    the window), and with ``f0`` (one feature channel's value; None: no such channel, a separate compiled
-    version) w f0 in slot _S_F0. Returns (blends, pixels ended)."""
-    span = lx1 - lx0 + 1
-    width = 4 if span <= 4 else (8 if span <= 8 else 16)
-    x0 = min(lx0, BIN - width) & (BIN - 1)  # the window [x0, x0 + width) covers [lx0, lx1]
-    row = (ly & (BIN - 1)) * BIN  # provably in [0, 240]: no negative-index wraparound, consecutive lanes
+@njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _lanes(S, width, x0, row, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kkf, f0):
+    """The lanes [x0, x0 + width) of bin row ``row`` (see ``_blend_row``). Inlined with a literal ``width``
+    at each call site, so LLVM sees a constant trip count and picks the vector width for it."""
     nb = 0
     ns = 0
     for k in range(width):
@@ -526,6 +520,28 @@ def _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kk
         nb += 1 if bl else 0
         ns += 1 if stop else 0
     return nb, ns
+
+
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kkf, f0):
+    """Splat over bin row ``ly``: the pixels in [lx0, lx1] whose slot _S_IN is non-zero take part. One
+    branch-free loop over a window of 4, 8 or 16 lanes covering [lx0, lx1] (a third of the rows span <= 8
+    pixels), which LLVM vectorises. Each width is its own loop with a constant trip count: with one loop
+    over a run-time width, a CPU whose vectors hold 8 float64 (AVX-512) ran the 4-lane windows through
+    the scalar remainder, and the blend took 25-30% longer (BENCHMARKS.md, "2026-12-25 morning"). The
+    weights land in slot _S_W (over the window), and with ``f0`` (one feature channel's value; None: no
+    such channel, a separate compiled version) w f0 in slot _S_F0. Returns (blends, pixels ended)."""
+    span = lx1 - lx0 + 1
+    row = (ly & (BIN - 1)) * BIN  # provably in [0, 240]: no negative-index wraparound, consecutive lanes
+    if span <= 4:  # the window [x0, x0 + width) covers [lx0, lx1]
+        return _lanes(S, 4, min(lx0, BIN - 4) & (BIN - 1), row, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg,
+                      cbl, z, kkf, f0)
+    if span <= 8:
+        return _lanes(S, 8, min(lx0, BIN - 8) & (BIN - 1), row, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg,
+                      cbl, z, kkf, f0)
+    return _lanes(S, 16, 0, row, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kkf, f0)
 
 
 @njit(cache=True, error_model="numpy")
