@@ -21,8 +21,9 @@ blocks; "tile" in this package means a kd-tree tile of a store):
    walked front to back, each over the rows of its rect that meet its ellipse; a row is one branch-free
    loop over 4, 8 or 16 lanes (``_blend_row``: pixels outside the rect, outside the ellipse or already done
    are masked, not branched on; each width its own loop of constant trip count), which LLVM vectorises:
-   ~40% less blend time than a scalar loop over the row's exact span. The bin stops once all its pixels
-   are done.
+   ~40% less blend time than a scalar loop over the row's exact span. A row whose span holds only done
+   pixels is skipped (a 16-bit live mask per bin row; a third of the rows of an aerial city view), and
+   the bin stops once all its pixels are done.
 
 Memory: O(N) per-Gaussian arrays, O(pairs) int32 bin lists and the output images; per thread one bin of
 state (a flat float64 array of 11 x 256 slots, plus 256 x F feature sums when F > 1). Never N x pixels. Precision: geometry, sort keys and conics float64, the rest of a splat record
@@ -626,6 +627,7 @@ def _blend(rec, feat, ids_sorted, bin_ptr, bin_list, bin_order, ntx, W, H, nch,
     nf = feat.shape[1]
     for c in prange(nch):  # chunk c takes bins c, c + nch, ... of the largest-first order
         S = np.empty(_S_NSLOT * _NPX)
+        live = np.zeros(BIN, np.int64)  # per bin row, bit lx set while pixel (lx, row) is not done
         fe = np.empty((_NPX, nf))  # the bin's feature sums, pixel-major: one splat's channels are contiguous
         fbuf = np.empty(max(nf, 1))
         fnz = np.empty(max(nf, 1), np.int64)  # the splat's non-zero channels
@@ -640,6 +642,8 @@ def _blend(rec, feat, ids_sorted, bin_ptr, bin_list, bin_order, ntx, W, H, nch,
             tw = min(BIN, W - bx)
             th = min(BIN, H - by)
             _reset_bin(S, fe)
+            for ly in range(BIN):
+                live[ly] = (1 << tw) - 1 if ly < th else 0
             n_live = tw * th
             n_eval = 0
             n_blend = 0
@@ -689,6 +693,8 @@ def _blend(rec, feat, ids_sorted, bin_ptr, bin_list, bin_order, ntx, W, H, nch,
                         hyy = -0.5 * cc * dy * dy
                         hxy = cb * dy
                         row = (ly & (BIN - 1)) * BIN  # non-negative for numba: the loops below vectorise
+                        if live[ly & (BIN - 1)] & (((1 << (lx1 + 1)) - 1) ^ ((1 << lx0) - 1)) == 0:
+                            continue  # every pixel of the span is done: the row would change nothing
                         n_eval += lx1 - lx0 + 1
                         if clipped:
                             _clip_row(S, zc, np.float64(bx), np.float64(by + ly), geo, lo, hi)
@@ -703,6 +709,12 @@ def _blend(rec, feat, ids_sorted, bin_ptr, bin_list, bin_order, ntx, W, H, nch,
                                 S[_S_IN * _NPX + lx] = 1.0
                         n_blend += nb_row
                         n_live -= ns_row
+                        if ns_row > 0:
+                            bits = 0
+                            for lx in range(tw):
+                                if S[_S_DONE * _NPX + row + lx] == 0.0:
+                                    bits |= 1 << lx
+                            live[ly & (BIN - 1)] = bits
                         if nb_row > 0:
                             if want_w:
                                 for lx in range(lx0, lx1 + 1):
