@@ -392,3 +392,30 @@ def test_all_tile_footprints_at_once_equal_the_per_tile_ones(seed, inside):
         ref = tile_index_footprint(index, *clip_box(tree, t), t, cam)
         assert (tuple(got[t]) if got[t, 0] >= 0 else None) == ref, t
         np.testing.assert_array_equal(np.c_[lo[t], hi[t]], np.c_[clip_box(tree, t)])
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_clip_span_is_every_pixel_the_exact_test_keeps(seed):
+    """The blend narrows a clipped splat's row to one interval (``_clip_span``): the pixels it keeps are
+    exactly those the per-pixel test (the reference's expression) keeps, including boxes whose faces cut
+    the row, whole rows outside, and infinite bounds."""
+    from qg_dist.render.cpu import BIN, _clip_span, _in_cell
+    from qg_dist.render.reference import pixel_ray_geometry
+
+    rng = np.random.default_rng(seed)
+    cam = outside_camera(rng, 64)
+    geo = pixel_ray_geometry(cam)
+    for _ in range(40):
+        zc = float(rng.uniform(0.5, 6.0))
+        gj = float(rng.integers(0, cam.height))
+        gi0 = float(BIN * rng.integers(0, max(1, cam.width // BIN)))
+        centre = zc * (geo[2] + (gi0 + 8) * geo[0] + gj * geo[1]) + geo[3]
+        half = rng.uniform(0.0, 0.3, 3) * zc
+        lo = np.where(rng.uniform(size=3) < 0.2, -np.inf, centre - half + rng.normal(0, 0.1, 3) * zc)
+        hi = np.where(rng.uniform(size=3) < 0.2, np.inf, centre + half + rng.normal(0, 0.1, 3) * zc)
+        lx0 = int(rng.integers(0, BIN))
+        lx1 = int(rng.integers(lx0, BIN))
+        a, b = _clip_span(zc, gi0, gj, geo, lo, hi, lx0, lx1)
+        kept = [lx for lx in range(lx0, lx1 + 1) if _in_cell(zc, gi0 + lx, gj, geo, lo, hi)]
+        assert list(range(a, b + 1)) == kept

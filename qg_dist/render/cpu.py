@@ -22,8 +22,9 @@ blocks; "tile" in this package means a kd-tree tile of a store):
    loop over 4, 8 or 16 lanes (``_blend_row``: pixels outside the rect, outside the ellipse or already done
    are masked, not branched on; each width its own loop of constant trip count), which LLVM vectorises:
    ~40% less blend time than a scalar loop over the row's exact span. A row whose span holds only done
-   pixels is skipped (a 16-bit live mask per bin row; a third of the rows of an aerial city view), and
-   the bin stops once all its pixels are done.
+   pixels is skipped (a 16-bit live mask per bin row; a third of the rows of an aerial city view), a
+   clipped splat's row (sort-last cells) is first cut to the one interval of pixels where its depth point
+   stays in the cell (``_clip_span``), and the bin stops once all its pixels are done.
 
 Memory: O(N) per-Gaussian arrays, O(pairs) int32 bin lists and the output images; per thread one bin of
 state (a flat float64 array of 11 x 256 slots, plus 256 x F feature sums when F > 1). Never N x pixels. Precision: geometry, sort keys and conics float64, the rest of a splat record
@@ -478,10 +479,9 @@ _BATCH = 128  # records copied to a local buffer at a time (independent loads ov
 _NPX = BIN * BIN
 # per-bin pixel state, one flat float64 array S[slot * 256 + p] per thread: one base pointer and constant
 # slot offsets, so the row loops below vectorise with no alias checks
-_S_T, _S_R, _S_G, _S_B, _S_D, _S_MW, _S_MI, _S_DONE, _S_W, _S_IN, _S_F0 = range(11)
-_S_NSLOT = 11  # _S_F0: the feature sums when there is exactly one channel (else a pixel-major array)
-# slots _S_W and _S_IN hold 16 values for the current row: each pixel's weight, and whether the row's splat
-# may contribute there (1 but where a clipped splat's depth point leaves its cell)
+_S_T, _S_R, _S_G, _S_B, _S_D, _S_MW, _S_MI, _S_DONE, _S_W, _S_F0 = range(10)
+_S_NSLOT = 10  # _S_F0: the feature sums when there is exactly one channel (else a pixel-major array)
+# slot _S_W holds 16 values for the current row: each pixel's weight
 
 
 @njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
@@ -498,7 +498,7 @@ def _lanes(S, width, x0, row, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cb
         alpha = min(ALPHA_MAX, op * _exp_neg(min(0.0, max(power, pmin))))
         tp = S[_S_T * _NPX + p]
         dn = S[_S_DONE * _NPX + p]
-        ok = ((S[_S_IN * _NPX + lx] != 0.0) & (lx >= lx0) & (lx <= lx1) & (dn == 0.0) & (power <= 0.0)
+        ok = ((lx >= lx0) & (lx <= lx1) & (dn == 0.0) & (power <= 0.0)
               & (power >= pmin) & (alpha >= ALPHA_MIN))
         test_t = tp * (1.0 - alpha)
         stop = ok & (test_t < T_MIN)
@@ -527,7 +527,7 @@ def _lanes(S, width, x0, row, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cb
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kkf, f0):
-    """Splat over bin row ``ly``: the pixels in [lx0, lx1] whose slot _S_IN is non-zero take part. One
+    """Splat over bin row ``ly``: the pixels in [lx0, lx1] take part. One
     branch-free loop over a window of 4, 8 or 16 lanes covering [lx0, lx1] (a third of the rows span <= 8
     pixels), which LLVM vectorises. Each width is its own loop with a constant trip count: with one loop
     over a run-time width, a CPU whose vectors hold 8 float64 (AVX-512) ran the 4-lane windows through
@@ -546,16 +546,29 @@ def _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z, kk
 
 
 @njit(cache=True, error_model="numpy")
-def _clip_row(S, zc, gi0, gj, geo, lo, hi):
-    """Slot _S_IN of a clipped splat's row: 1 where its depth point on the pixel's ray lies in [lo, hi)
-    (gi0, gj: the image coordinates of the row's first pixel)."""
-    for lx in range(BIN):
-        gi = gi0 + lx
-        inside = True
-        for c3 in range(3):
-            xc = zc * (geo[2, c3] + gi * geo[0, c3] + gj * geo[1, c3]) + geo[3, c3]
-            inside = inside & (xc >= lo[c3]) & (xc < hi[c3])
-        S[_S_IN * _NPX + lx] = 1.0 if inside else 0.0
+def _in_cell(zc, gi, gj, geo, lo, hi):
+    """Whether a clipped splat's depth point on the ray of pixel (gi, gj) lies in [lo, hi). No fast-math
+    (no fused multiply-adds): the reference evaluates the same expression, bit for bit."""
+    inside = True
+    for c3 in range(3):
+        xc = zc * (geo[2, c3] + gi * geo[0, c3] + gj * geo[1, c3]) + geo[3, c3]
+        inside = inside & (xc >= lo[c3]) & (xc < hi[c3])
+    return inside
+
+
+@njit(cache=True, error_model="numpy")
+def _clip_span(zc, gi0, gj, geo, lo, hi, lx0, lx1):
+    """The pixels [a, b] of [lx0, lx1] on a bin row (gi0, gj: the image coordinates of its first pixel)
+    where a clipped splat may contribute; a > b when none. They are an interval: along a row each
+    coordinate of the depth point is a monotone function of the pixel (every rounded step is monotone), so
+    each of the six bounds holds on a prefix or a suffix. Scanned in from both ends with the exact test."""
+    a = lx0
+    while a <= lx1 and not _in_cell(zc, gi0 + a, gj, geo, lo, hi):
+        a += 1
+    b = lx1
+    while b > a and not _in_cell(zc, gi0 + b, gj, geo, lo, hi):
+        b -= 1
+    return a, b
 
 
 @njit(cache=True)
@@ -571,8 +584,6 @@ def _reset_bin(S, fe):
         S[_S_D * _NPX + p] = 0.0
         S[_S_MW * _NPX + p] = 0.0
         S[_S_DONE * _NPX + p] = 0.0
-    for lx in range(BIN):
-        S[_S_IN * _NPX + lx] = 1.0
     fe[:] = 0.0
     for p in range(_NPX):
         S[_S_F0 * _NPX + p] = 0.0
@@ -693,20 +704,20 @@ def _blend(rec, feat, ids_sorted, bin_ptr, bin_list, bin_order, ntx, W, H, nch,
                         hyy = -0.5 * cc * dy * dy
                         hxy = cb * dy
                         row = (ly & (BIN - 1)) * BIN  # non-negative for numba: the loops below vectorise
-                        if live[ly & (BIN - 1)] & (((1 << (lx1 + 1)) - 1) ^ ((1 << lx0) - 1)) == 0:
+                        rx0, rx1 = lx0, lx1
+                        if clipped:  # only the pixels where its depth point stays in the cell
+                            rx0, rx1 = _clip_span(zc, np.float64(bx), np.float64(by + ly), geo, lo, hi, lx0, lx1)
+                            if rx0 > rx1:
+                                continue
+                        if live[ly & (BIN - 1)] & (((1 << (rx1 + 1)) - 1) ^ ((1 << rx0) - 1)) == 0:
                             continue  # every pixel of the span is done: the row would change nothing
-                        n_eval += lx1 - lx0 + 1
-                        if clipped:
-                            _clip_row(S, zc, np.float64(bx), np.float64(by + ly), geo, lo, hi)
+                        n_eval += rx1 - rx0 + 1
                         if nf == 1:  # a single query's label channel rides in the vector loop
-                            nb_row, ns_row = _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z,
+                            nb_row, ns_row = _blend_row(S, ly, rx0, rx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z,
                                                     kkf, fbuf[0])
                         else:
-                            nb_row, ns_row = _blend_row(S, ly, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z,
+                            nb_row, ns_row = _blend_row(S, ly, rx0, rx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cbl, z,
                                                     kkf, None)
-                        if clipped:
-                            for lx in range(BIN):
-                                S[_S_IN * _NPX + lx] = 1.0
                         n_blend += nb_row
                         n_live -= ns_row
                         if ns_row > 0:
@@ -717,10 +728,10 @@ def _blend(rec, feat, ids_sorted, bin_ptr, bin_list, bin_order, ntx, W, H, nch,
                             live[ly & (BIN - 1)] = bits
                         if nb_row > 0:
                             if want_w:
-                                for lx in range(lx0, lx1 + 1):
+                                for lx in range(rx0, rx1 + 1):
                                     wsum += S[_S_W * _NPX + lx]
                             if nf > 1 and nnz > 0:  # only its non-zero channels: label sets are sparse
-                                for lx in range(lx0, lx1 + 1):
+                                for lx in range(rx0, rx1 + 1):
                                     w = S[_S_W * _NPX + lx]
                                     if w > 0.0:
                                         for i in range(nnz):
