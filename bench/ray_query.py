@@ -21,7 +21,7 @@ per-view candidates are loaded, only the reducer runs; (3) warm, a new query wit
 masks from an external segmenter (``--segmenter masks``; the masks are made beforehand from the labels,
 as a perfect segmenter would, and their cost is not counted); (4) warm, a new query with the views
 cached and the annotations segmenter, whose label render goes through every tile again.
-Writes bench/results/ray_<mode>.md unless --no-write.
+Adds its section at the top of bench/results/ray_<mode>.md (earlier sections kept) unless --no-write.
 """
 
 from __future__ import annotations
@@ -345,8 +345,12 @@ def main() -> None:
     lines = args.fn(args)
     text = "\n".join(lines) + "\n"
     print(text)
-    if not args.no_write:
-        (ROOT / "bench" / "results" / f"ray_{args.mode}.md").write_text(text)
+    if not args.no_write:  # the new section goes above the earlier ones, which stay
+        path = ROOT / "bench" / "results" / f"ray_{args.mode}.md"
+        earlier = path.read_text() if path.exists() else ""
+        tmp = path.with_suffix(".md.tmp")
+        tmp.write_text(text + ("\n" + earlier if earlier else ""))
+        tmp.replace(path)
 
 
 if __name__ == "__main__":
