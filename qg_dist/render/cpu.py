@@ -27,7 +27,7 @@ blocks; "tile" in this package means a kd-tree tile of a store):
    stays in the cell (``_clip_span``), and the bin stops once all its pixels are done.
 
 Memory: O(N) per-Gaussian arrays, O(pairs) int32 bin lists and the output images; per thread one bin of
-state (a flat float64 array of 11 x 256 slots, plus 256 x F feature sums when F > 1). Never N x pixels. Precision: geometry, sort keys and conics float64, the rest of a splat record
+state (a flat float64 array of 10 x 256 slots and a 16-row live mask, plus 256 x F feature sums when F > 1). Never N x pixels. Precision: geometry, sort keys and conics float64, the rest of a splat record
 float32 (its centre relative to its rect corner), per-pixel arithmetic float64.
 """
 
@@ -521,8 +521,6 @@ def _lanes(S, width, x0, row, lx0, lx1, offx, ca, hyy, hxy, pmin, op, cr, cg, cb
         nb += 1 if bl else 0
         ns += 1 if stop else 0
     return nb, ns
-
-
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
