@@ -34,6 +34,25 @@ def test_kth_neighbour_distance_equals_ckdtree(k):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=name)
 
 
+@pytest.mark.parametrize("k", [0, 8])
+def test_kth_neighbour_distance_with_the_pilot_grid_equals_ckdtree(k):
+    """Enough points and queries for the pilot that re-grids at the k-th distance (surfaces in a large box:
+    a facade, a roof and a far clump, as a building's candidates), and queries in random order."""
+    from qg_dist.query import knn
+
+    rng = np.random.default_rng(10 + k)
+    facade = np.c_[rng.random(9000) * 20, np.zeros(9000), rng.random(9000) * 30]
+    roof = np.c_[rng.random(6000) * 20, rng.random(6000) * 15, np.full(6000, 30.0)]
+    clump = 200 + 0.05 * rng.normal(size=(500, 3))
+    pts = np.concatenate([facade, roof, clump])
+    assert len(pts) >= knn.PILOT_MIN
+    q = np.concatenate([pts[rng.choice(len(pts), 4000, replace=False)], rng.random((500, 3)) * 220 - 10])
+    got = kth_neighbour_distance(pts, q, k)
+    want = cKDTree(pts).query(q, k=k + 1)[0]
+    want = want[:, k] if want.ndim == 2 else want
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_nearest_within_equals_the_unbounded_search(seed):
     """The bounded search (phase 1's join) gives the unbounded nearest distance wherever it is <= radius and
