@@ -48,7 +48,12 @@ def test_candidates_of_mask_equal_of_view(seed):
         m[h - 1, w - 1] = True
         masks += [m, ~m, np.ones((h, w), bool)]
         for mask in masks:
-            _assert_same(candidates_of_mask(v, mask, totals, band=band), ViewCandidates.of_view(v, mask, totals, band=band))
+            fast, ref = candidates_of_mask(v, mask, totals, band=band), ViewCandidates.of_view(v, mask, totals, band=band)
+            _assert_same(fast, ref)
+            # the consistency stage's mask: from the box the fast path kept, = the full-frame band of the reference
+            got, want = fast.view_mask(), ref.view_mask()
+            assert np.array_equal(got.grown, want.grown) and got.against == want.against
+            assert np.array_equal(got.inside, want.inside) and np.array_equal(got.visible, want.visible)
 
 
 def test_candidates_of_mask_refuses_a_wrong_shape():

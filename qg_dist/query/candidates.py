@@ -73,6 +73,12 @@ class ViewCandidates:
         """The mask as the consistency stage sees it (qg_dist/query/consistency.py)."""
         if self.camera is None:
             raise ValueError(f"view {self.index}: candidates without their camera")
+        made = getattr(self, "grown_crop", None)  # set by run/fastlift.py: the mask and its band on its box
+        if made is not None:
+            (r0, r1, c0, c1), bits = made
+            grown = np.zeros(self.shape, bool)  # = mask | boundary_band(mask, band): the band lies inside the box
+            grown[r0:r1, c0:c1] = np.unpackbits(bits, count=(r1 - r0) * (c1 - c0)).reshape(r1 - r0, c1 - c0)
+            return ViewMask(self.camera, grown, float(self.against), self.in_ids, self.totals.ids)
         return view_mask(self.camera, self.mask, self.band, self.against, self.in_ids, self.totals.ids)
 
     def votes(self) -> Votes:

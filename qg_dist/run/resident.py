@@ -47,8 +47,9 @@ class LazySegView(SegView):
 
 
 def _cand_bytes(c) -> int:
+    grown = getattr(c, "grown_crop", None)  # run/fastlift.py: the grown mask's bits on its box
     return int(c.in_ids.nbytes + c.in_count.nbytes + c.mask_bits.nbytes + c.near_ids.nbytes
-               + c.near_count.nbytes)
+               + c.near_count.nbytes + (grown[1].nbytes if grown is not None else 0))
 
 
 class ResidentLifter(Lifter):
