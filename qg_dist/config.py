@@ -76,6 +76,7 @@ class QueryConfig:
     fusion_seed: str = _f("support", "the view fusion starts from: the one with the most Gaussians another view also lifts (support) or the first (first, the paper)",
                           choices=("support", "first"))
     fusion_touching: bool = _f(True, "fusion also keeps every candidate within about a voxel edge of what it has fused, however far from its mean")
+    multi_fusion: bool = _f(False, "--multi (a category query): temporal fusion too (false: the union of the lifted sets). Fusion measures each candidate against the mean distance to the one object fused so far; a category's instances lie all over the scene, so that test can only reject the instances far from the others, and the clustering separates the instances and drops the outliers")
     max_voxels: int = _f(4096, "voxels of the mean-distance estimator (error bound shrinks as it grows)", ge=8)
     consistency: float = _f(0.5, "keep the clustered instance's Gaussians (and completion's additions) whose centres project into the masks, grown by the band, in at least this share of the views that show the instance (0: off)",
                             ge=0.0, le=1.0)

@@ -127,10 +127,11 @@ def lift(cands: list[ViewCandidates], purity: float, stages: dict) -> Evidence:
     return Evidence(votes, lifted, len(with_mask), [m for _, m in per_view])
 
 
-def fuse(positions, lifted: list[np.ndarray], cfg: QueryConfig) -> np.ndarray:
-    """Temporal fusion over the views (or their union when off): sorted ids. The views in their order, from
-    the seed view (``fusion_seed``, qg_dist/query/fusion.py)."""
-    if not cfg.fusion:
+def fuse(positions, lifted: list[np.ndarray], cfg: QueryConfig, multi: bool = False) -> np.ndarray:
+    """Temporal fusion over the views (or their union when off, and for a category query unless
+    ``multi_fusion``): sorted ids. The views in their order, from the seed view (``fusion_seed``,
+    qg_dist/query/fusion.py)."""
+    if not cfg.fusion or (multi and not cfg.multi_fusion):
         return union_sorted(lifted)
     order = fusion_order(lifted, cfg.fusion_seed)
     return fuse_views([(lifted[i], positions.take(lifted[i])) for i in order], eta=cfg.eta,
@@ -309,11 +310,12 @@ def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryCo
     with _timed(t, "lift"):
         ev = lift(cands, cfg.purity, stages)
     with _timed(t, "fusion"):
-        stages["fusion"] = fused = fuse(positions, ev.lifted, cfg)
+        stages["fusion"] = fused = fuse(positions, ev.lifted, cfg, multi)
     if multi and category == "chains":
         finals = _category(positions, fused, ev, cfg, t, stages)
     else:
         finals = _by_stage(positions, fused, ev, cfg, t, stages, multi)
-    scored = sorted(((_score(f, ev.votes), f) for f in finals), key=lambda sf: (-sf[0], -len(sf[1])))
+    scores = thread_map(lambda f: _score(f, ev.votes), finals, cost=len)  # the instances side by side
+    scored = sorted(zip(scores, finals), key=lambda sf: (-sf[0], -len(sf[1])))
     inst = [Instance3D(r, f, s) for r, (s, f) in enumerate(scored)]
     return QueryResult(text, inst, ev.views_used, [c.mask for c in cands], t, stages, [c.index for c in cands])
