@@ -7,9 +7,10 @@ instances, and how fast, on labelled scenes (the 10^6 serve city and the retriev
 Per scene, one resident session (every query view rendered once, qg serve's warm state); per arm (a name and
 ``--set`` overrides) and category: the query "<category>" with multi, timed in process (the lift made afresh,
 as a new text to a warm server), and per true instance of the category its best 3D IoU over the answer's
-instances (1.0: some instance is exactly it; a merged pair, a split or a miss scores lower). Reports per scene
-and arm the mean over true instances, the category time, the instance counts (true / returned); the arms'
-queries alternate category by category, so the VM's drift falls on all of them alike.
+instances (1.0: some instance is exactly it; a merged pair, a split or a miss scores lower), and per returned
+instance whether it is some true instance at 3D IoU >= 0.5. Reports per scene and arm the mean over true
+instances, the instance counts (true / returned) and the share of the returned that match, the slowest
+category; the arms' queries alternate category by category, so the VM's drift falls on all of them alike.
 """
 
 from __future__ import annotations
@@ -45,18 +46,19 @@ def arm_config(spec: str) -> tuple[str, Config]:
     return name, (apply_overrides(cfg, over, "--arm") if over else cfg)
 
 
-def best_ious(labels: np.ndarray, truth_ids: list[int], answer: list[np.ndarray]) -> list[float]:
-    """Per true instance (its label id), the best 3D IoU with any of the answer's instances (sorted ids)."""
-    out = []
-    for t in truth_ids:
-        g = np.flatnonzero(labels == t)
-        best = 0.0
-        for p in answer:
-            inter = np.count_nonzero(np.isin(p, g, assume_unique=True))
-            if inter:
-                best = max(best, inter / (len(g) + len(p) - inter))
-        out.append(best)
-    return out
+def match(labels: np.ndarray, truth_ids: list[int], answer: list[np.ndarray]) -> tuple[list[float], list[float]]:
+    """(per true instance (its label id) its best 3D IoU with any of the answer's instances; per answer
+    instance its best 3D IoU with any true instance of the category)."""
+    t = np.asarray(truth_ids, np.int64)
+    size = np.array([np.count_nonzero(labels == x) for x in t], np.float64)
+    iou = np.zeros((len(t), len(answer)))
+    for j, p in enumerate(answer):
+        lab = labels[p]
+        inter = np.array([np.count_nonzero(lab == x) for x in t], np.float64)
+        iou[:, j] = inter / (size + len(p) - inter)
+    best_true = iou.max(axis=1) if len(answer) else np.zeros(len(t))
+    best_pred = iou.max(axis=0) if len(t) else np.zeros(len(answer))
+    return best_true.tolist(), best_pred.tolist()
 
 
 def run_scene(d: Path, arms: list[tuple[str, Config]], repeats: int) -> list[dict]:
@@ -82,11 +84,14 @@ def run_scene(d: Path, arms: list[tuple[str, Config]], repeats: int) -> list[dic
                     t = time.perf_counter()
                     res = s.query(c, multi=True)
                     secs.append(time.perf_counter() - t)
-                ious = best_ious(labels, truth, [x.ids for x in res.instances])
+                ious, pred = match(labels, truth, [x.ids for x in res.instances])
+                matched = int(sum(v >= 0.5 for v in pred))
                 rows.append({"scene": d.name, "arm": name, "category": c, "true": len(truth),
-                             "returned": len(res.instances), "ious": ious, "seconds": float(np.median(secs))})
+                             "returned": len(res.instances), "matched": matched, "ious": ious,
+                             "seconds": float(np.median(secs))})
                 print(f"  {name:10s} {c:28s} true {len(truth):3d} returned {len(res.instances):3d} "
-                      f"mean {np.mean(ious):.3f} min {np.min(ious):.3f} {np.median(secs):.2f} s", flush=True)
+                      f"(IoU >= 0.5: {matched}) mean {np.mean(ious):.3f} min {np.min(ious):.3f} "
+                      f"{np.median(secs):.2f} s", flush=True)
     return rows
 
 
@@ -94,8 +99,9 @@ def report(rows: list[dict], arms: list[str], cmd: str, seconds: float) -> list[
     lines = [f"## Category queries ({time.strftime('%Y-%m-%d %H:%M')} UTC)", "",
              f"`{cmd}` — {machine()}; load at the end {load()}; {seconds:.0f} s.", "",
              "Mean over the true instances of their best 3D IoU among the answer's instances; in brackets the "
-             "true / returned instance counts summed over the categories; the slowest category (median of the "
-             "repeats, in process).", "",
+             "true / returned instance counts summed over the categories and the share of the returned ones "
+             "that are some true instance at 3D IoU >= 0.5 (the rest: fragments, merges, strays); the slowest "
+             "category (median of the repeats, in process).", "",
              "| scene | " + " | ".join(arms) + " |", "|---|" + "---:|" * len(arms)]
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
     for sc in scenes:
@@ -104,19 +110,23 @@ def report(rows: list[dict], arms: list[str], cmd: str, seconds: float) -> list[
             rs = [r for r in rows if r["scene"] == sc and r["arm"] == a]
             ious = [v for r in rs for v in r["ious"]]
             slow = max(rs, key=lambda r: r["seconds"])
-            cells.append(f"{np.mean(ious):.3f} ({sum(r['true'] for r in rs)} / {sum(r['returned'] for r in rs)}); "
-                         f"{slow['seconds']:.2f} s {slow['category']!r}")
+            ret = sum(r["returned"] for r in rs)
+            cells.append(f"{np.mean(ious):.3f} ({sum(r['true'] for r in rs)} / {ret}, "
+                         f"{sum(r['matched'] for r in rs) / max(ret, 1):.2f}); {slow['seconds']:.2f} s {slow['category']!r}")
         lines.append(f"| {sc} | " + " | ".join(cells) + " |")
     allc = []
     for a in arms:
         ious = [v for r in rows if r["arm"] == a for v in r["ious"]]
-        allc.append(f"**{np.mean(ious):.3f}** ({len(ious)} instances)")
+        ret = sum(r["returned"] for r in rows if r["arm"] == a)
+        allc.append(f"**{np.mean(ious):.3f}** ({len(ious)} true / {ret} returned, "
+                    f"{sum(r['matched'] for r in rows if r['arm'] == a) / max(ret, 1):.2f})")
     lines += [f"| all | " + " | ".join(allc) + " |", ""]
     lines += ["Per category (scene, category: arm mean IoU [returned] seconds):", ""]
     for sc in scenes:
         for c in dict.fromkeys(r["category"] for r in rows if r["scene"] == sc):
             rs = {r["arm"]: r for r in rows if r["scene"] == sc and r["category"] == c}
-            parts = [f"{a} {np.mean(rs[a]['ious']):.3f} [{rs[a]['returned']}] {rs[a]['seconds']:.2f} s" for a in arms]
+            parts = [f"{a} {np.mean(rs[a]['ious']):.3f} [{rs[a]['returned']}, {rs[a]['matched']} matched] "
+                     f"{rs[a]['seconds']:.2f} s" for a in arms]
             lines.append(f"- {sc}, {c} ({rs[arms[0]]['true']} true): " + "; ".join(parts))
     return lines + [""]
 

@@ -107,8 +107,10 @@ class QueryConfig:
     completion_under: bool = _f(True, "completion_hull convex or voxel: also what no view showed under the instance's own surface and above its lowest point (a canopy's underside: views from the side and above never show it)")
     completion_resolution: int = _f(96, "voxels along the instance's longest side for the completion hull", ge=2, le=1024)
     completion_dilate: int = _f(1, "voxels the hull is grown by (thin parts, second surface layers)", ge=0)
-    multi_min_size: int = _f(30, "--multi: smallest phase-1 cluster returned as an instance (Gaussians)", ge=1)
-    multi_min_fraction: float = _f(0.02, "--multi: smallest phase-1 cluster as a share of the fused set", ge=0.0, le=1.0)
+    multi_support: bool = _f(True, "--multi: phases 2-3 of each instance drop only the parts the views do not support, as a single query's (false: the tightest sub-cluster, then the largest: SelectTightest keeps one piece of a pole)")
+    multi_parts: bool = _f(False, "--multi with multi_support: phase 1 also returns every smaller cluster lifted in >= (1 + view_quorum) / 2 of the views it is visible in (and in >= 2), joined to the large cluster it touches or whose box holds it, else on its own (a bollard, the 30th car; off: measured, it also returns the loose pieces of canopies, bench/category.py)")
+    multi_min_size: int = _f(30, "--multi: smallest phase-1 cluster returned as an instance whatever the views (Gaussians)", ge=1)
+    multi_min_fraction: float = _f(0.02, "--multi: smallest phase-1 cluster returned whatever the views, as a share of the fused set", ge=0.0, le=1.0)
 
 
 @dataclass

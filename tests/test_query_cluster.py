@@ -105,6 +105,38 @@ def test_multi_instance_returns_each_blob():
         assert all(np.array_equal(a, b) for a, b in zip(multi_stage_all(pts), found))
 
 
+def test_multi_instance_with_views_keeps_small_supported_instances_and_drops_blobs():
+    """With the views (query.multi_support): a 12-point object every view that sees it lifts comes back,
+    far below the size floor; a big structure one view's blob lifted (visible in four) does not, nor does
+    it come back by size alone when it is below the floor; parts the views lift stay whole."""
+    from qg_dist.query.cluster import _sub_hits, split_views
+
+    rng = np.random.default_rng(3)
+    big = rng.normal((0, 0, 0), 0.5, (900, 3))  # an object: every view lifts it
+    small = rng.normal((20, 0, 0), 0.15, (12, 3))  # a bollard: too small for the floor
+    blob = rng.normal((0, 20, 0), 0.4, (200, 3))  # ground one view's stray blob took
+    pts = np.concatenate([big, small, blob])
+    n_big, n_small = len(big), len(small)
+    i_big, i_small = np.arange(n_big), np.arange(n_big, n_big + n_small)
+    i_blob = np.arange(n_big + n_small, len(pts))
+    cat = np.concatenate
+    # five views: the blob's view lifts it (and the small object); the blob is visible in four
+    hits = [i_big, cat([i_big, i_small]), cat([i_small, i_blob]), i_big, i_small[:0]]
+    seen = [cat([i_big, i_blob]), cat([i_big, i_small]), cat([i_small, i_blob]), cat([i_big, i_blob]), i_blob]
+    p = ClusterParams.of()
+    without = multi_stage_all(pts, p, min_size=300, min_fraction=0.0)
+    assert len(without) == 1 and set(without[0].tolist()) <= set(i_big.tolist())  # the floor: the big object only
+    found = multi_stage_all(pts, p, min_size=300, min_fraction=0.0, view_hits=hits, view_seen=seen)
+    got = sorted(tuple(sorted(set(f.tolist()))) for f in found)
+    assert len(found) == 2 and any(set(f.tolist()) <= set(i_small.tolist()) and len(f) >= 10 for f in found), got
+    assert not any(set(f.tolist()) & set(i_blob.tolist()) for f in found)
+    # split_views = _sub_hits per cluster
+    members = [i_big, i_small, i_blob]
+    for k, m in enumerate(members):
+        want = _sub_hits(hits, m, len(pts))
+        assert all(np.array_equal(a, b) for a, b in zip(split_views(members, len(pts), hits)[k], want))
+
+
 def test_hdbscan_baseline_and_degenerate_inputs():
     rng = np.random.default_rng(2)
     pts = np.concatenate([rng.normal(0, 0.3, (400, 3)), rng.normal(10, 0.3, (100, 3))])
@@ -281,3 +313,25 @@ def test_hull_join_takes_a_side_other_views_lift_and_not_an_object_the_masks_kee
     assert np.isin(base, without).sum() == 0
     blind, _ = multi_stage(pts, p, view_hits=hits, view_seen=seen, hull=hull)  # no mask parts: nothing keeps
     assert np.isin(other, blind).mean() > 0.9  # the other lamp apart (what the separation check is for)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_attach_equals_its_brute_force_reference(seed):
+    """Parts join the large cluster they touch (through other parts, transitively); the rest stay alone."""
+    from qg_dist.query.attach import attach, attach_reference
+
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(0, 10, (12, 3))
+    pts = np.concatenate([c + 0.3 * rng.normal(size=(rng.integers(5, 40), 3)) for c in centres])
+    sizes = [len(a) for a in np.array_split(np.arange(len(pts)), 12)]
+    labels = np.repeat(np.arange(12), sizes)
+    labels[rng.random(len(pts)) < 0.05] = -1  # noise: never joined through
+    mains, parts = [0, 3, 7], [1, 2, 4, 5, 6, 8, 9, 10, 11]
+    for eps in (0.3, 1.0, 2.5):
+        got = attach(pts, labels, mains, parts, eps)
+        assert got == attach_reference(pts, labels, mains, parts, eps), eps
+        assert all(got[m] == m for m in mains) and set(got) == set(mains + parts)
+    pts[labels == 11] += 100.0  # far from every box: on its own unless eps reaches it
+    assert attach(pts, labels, mains, parts, 1000.0)[11] in mains  # everything touches at that eps
+    small = attach(pts, labels, mains, parts, 1e-3)  # nothing touches: boxes only
+    assert small == attach_reference(pts, labels, mains, parts, 1e-3) and small[11] == 11

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from qg_dist.config import QueryConfig
+from qg_dist.query.attach import attach
 from qg_dist.query.dbscan import dbscan
 from qg_dist.query.knn import kth_neighbour_distance, nearest_within
 from qg_dist.util.threads import thread_map
@@ -324,11 +325,28 @@ def multi_stage(points: np.ndarray, params: ClusterParams | None = None, *,
     return _tighten(pts, c1, eps1, params, trace, view_hits, seen), trace
 
 
+def visibly_supported(labels: np.ndarray, view_hits: list[np.ndarray], quorum: float,
+                      view_seen: list[np.ndarray]) -> np.ndarray:
+    """bool [clusters]: lifted in >= 2 views and in >= (1 + quorum) / 2 of the views it is visible in: the
+    second half of ``_supported``, which compares a cluster with no other (a category's instances are seen
+    by as many views as happen to face them)."""
+    lifted = _views_seen(labels, view_hits)
+    visible = np.maximum(_views_seen(labels, view_seen)[:len(lifted)], lifted)
+    return (lifted >= 2) & (lifted >= 0.5 * (1.0 + quorum) * visible)
+
+
 def phase1_all(points: np.ndarray, params: ClusterParams | None = None, *, min_size: int = 20,
-               min_fraction: float = 0.02) -> tuple[float, list[np.ndarray]]:
-    """Phase 1 of the multi-instance variant: (eps1, every phase-1 cluster with >= max(min_size, min_fraction
-    * n) points, as sorted indices into ``points``, in label order). eps1 is 0 when phase 1 does not run (at
-    most min_samples points, or no spread: the points are one cluster then)."""
+               min_fraction: float = 0.02, view_hits: list[np.ndarray] | None = None,
+               view_seen: list[np.ndarray] | None = None, parts: bool = True) -> tuple[float, list[np.ndarray]]:
+    """Phase 1 of the multi-instance variant: (eps1, its clusters as sorted indices into ``points``, in label
+    order): every cluster with >= max(min_size, min_fraction * n) points, and with ``view_hits`` and
+    ``view_seen`` (per view, the indices of the points it lifts and of those visible in it) and ``parts``
+    also every
+    smaller one ``visibly_supported`` (a bollard among buildings, the 30th car of a street: a share of n or a
+    count of points is one scene's scale; a blob of a wrong mask is lifted in one or two of the views that
+    see it), joined to the large cluster it touches (within eps1, through other such parts: query/attach.py)
+    or on its own where it touches none. eps1 is 0 when phase 1 does not run (at most min_samples points, or no spread:
+    the points are one cluster then)."""
     params = ClusterParams.of() if params is None else params
     pts = np.asarray(points, np.float64)
     if len(pts) <= params.min_samples:
@@ -341,28 +359,68 @@ def phase1_all(points: np.ndarray, params: ClusterParams | None = None, *, min_s
     if len(valid) == 0:
         return eps1, []
     sizes = np.bincount(valid)
-    floor = max(min_size, min_fraction * len(pts))
-    return eps1, _members(labels, np.flatnonzero(sizes >= floor))
+    big = sizes >= max(min_size, min_fraction * len(pts))
+    if view_hits is None or view_seen is None or not parts:
+        return eps1, _members(labels, np.flatnonzero(big))
+    parts = np.flatnonzero(visibly_supported(labels, view_hits, params.view_quorum, view_seen) & ~big)
+    owner = attach(pts, labels, np.flatnonzero(big), parts, eps1)  # a part touching a large cluster is of it
+    kept = sorted(owner)
+    groups: dict[int, list[np.ndarray]] = {}
+    for c, m in zip(kept, _members(labels, np.asarray(kept, np.int64))):
+        groups.setdefault(owner[c], []).append(m)
+    return eps1, [np.sort(np.concatenate(groups[g])) if len(groups[g]) > 1 else groups[g][0] for g in sorted(groups)]
 
 
-def tighten_one(points: np.ndarray, c1: np.ndarray, eps1: float, params: ClusterParams | None = None) -> np.ndarray:
+def split_views(members: list[np.ndarray], n: int, view_idx: list[np.ndarray]) -> list[list[np.ndarray]]:
+    """Per cluster of ``members`` (disjoint sorted indices into n points), per view of ``view_idx`` (sorted
+    indices into the n points), that view's indices inside the cluster, numbered within it: what
+    ``_sub_hits(view_idx, members[k], n)`` gives, for all clusters in one pass over each view."""
+    owner = np.full(n, -1, np.int64)
+    local = np.zeros(n, np.int64)
+    for k, m in enumerate(members):
+        owner[m] = k
+        local[m] = np.arange(len(m))
+    out: list[list[np.ndarray]] = [[] for _ in members]
+    for idx in view_idx:
+        own = owner[idx]
+        keep = own >= 0
+        own, loc = own[keep], local[idx[keep]]
+        order = np.argsort(own, kind="stable")  # stable: each cluster's indices stay increasing
+        bounds = np.searchsorted(own[order], np.arange(len(members) + 1))
+        for k in range(len(members)):
+            out[k].append(loc[order[bounds[k]:bounds[k + 1]]])
+    return out
+
+
+def tighten_one(points: np.ndarray, c1: np.ndarray, eps1: float, params: ClusterParams | None = None, *,
+                view_hits: list[np.ndarray] | None = None, view_seen: list[np.ndarray] | None = None) -> np.ndarray:
     """Phases 2-3 of the multi-instance variant on one phase-1 cluster (``phase1_all``'s eps1 and one of its
-    clusters): indices into ``points``; ``c1`` itself when phase 1 did not run (eps1 = 0)."""
+    clusters): indices into ``points``; ``c1`` itself when phase 1 did not run (eps1 = 0). With ``view_hits``
+    (and ``view_seen``) for ``points``, the phases drop only the parts the views do not support, as a single
+    query's (``params.phase2 == "supported"``)."""
     params = ClusterParams.of() if params is None else params
     if eps1 <= 0:
         return c1
-    return _tighten(np.asarray(points, np.float64), c1, eps1, params, ClusterTrace())
+    return _tighten(np.asarray(points, np.float64), c1, eps1, params, ClusterTrace(), view_hits, view_seen)
 
 
 def multi_stage_all(points: np.ndarray, params: ClusterParams | None = None, *, min_size: int = 20,
-                    min_fraction: float = 0.02) -> list[np.ndarray]:
-    """Multi-instance variant: every phase-1 cluster with >= max(min_size, min_fraction * n) points is
-    tightened on its own (phases 2-3; the clusters on threads, util/threads.py); returned largest first
-    (ties: in label order)."""
+                    min_fraction: float = 0.02, view_hits: list[np.ndarray] | None = None,
+                    view_seen: list[np.ndarray] | None = None, parts: bool = True) -> list[np.ndarray]:
+    """Multi-instance variant: every phase-1 cluster ``phase1_all`` returns is tightened on its own (phases
+    2-3, with the views when given; the clusters on threads, util/threads.py); returned largest first (ties:
+    in label order)."""
     params = ClusterParams.of() if params is None else params
     pts = np.asarray(points, np.float64)
-    eps1, members = phase1_all(pts, params, min_size=min_size, min_fraction=min_fraction)
-    out = thread_map(lambda c1: tighten_one(pts, c1, eps1, params), members, cost=len)
+    eps1, members = phase1_all(pts, params, min_size=min_size, min_fraction=min_fraction, view_hits=view_hits,
+                               view_seen=view_seen, parts=parts)
+    if view_hits is None or view_seen is None:
+        out = thread_map(lambda c1: tighten_one(pts, c1, eps1, params), members, cost=len)
+    else:
+        hits, seen = split_views(members, len(pts), view_hits), split_views(members, len(pts), view_seen)
+        out = thread_map(lambda k: members[k][tighten_one(pts[members[k]], np.arange(len(members[k])), eps1, params,
+                                                          view_hits=hits[k], view_seen=seen[k])],
+                         range(len(members)), cost=lambda k: len(members[k]))
     return sorted(out, key=len, reverse=True)
 
 

@@ -15,7 +15,8 @@ import numpy as np
 
 from qg_dist.cameras.up import up_from_cameras
 from qg_dist.config import QueryConfig
-from qg_dist.query.cluster import ClusterParams, multi_stage, multi_stage_all, phase1_all, single_hdbscan, tighten_one
+from qg_dist.query.cluster import (ClusterParams, multi_stage, multi_stage_all, phase1_all, single_hdbscan, split_views,
+                                   tighten_one)
 from qg_dist.query.complete import complete_instance
 from qg_dist.query.consistency import GroupCovering, consistency, consistent, covering, covering_many
 from qg_dist.query.candidates import ViewCandidates
@@ -147,8 +148,10 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
         return []
     pts = positions.take(fused).astype(np.float64)
     if multi:
+        hits, seen = _multi_views(fused, lifted, masks, cfg)
         groups = multi_stage_all(pts, ClusterParams.of(cfg), min_size=cfg.multi_min_size,
-                                 min_fraction=cfg.multi_min_fraction)
+                                 min_fraction=cfg.multi_min_fraction, view_hits=hits, view_seen=seen,
+                                 parts=cfg.multi_parts)
     elif cfg.cluster == "multi-stage":
         hits = seen = parts = hull = None
         if cfg.phase1_select == "views":  # per view, the indices into fused of what it lifts (and shows)
@@ -173,6 +176,23 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
     else:  # "none"
         groups = [np.arange(len(fused))]
     return [fused[g] for g in groups if len(g)]
+
+
+def _multi_views(fused: np.ndarray, lifted: list[np.ndarray], masks: list | None,
+                 cfg: QueryConfig) -> tuple[list | None, list | None]:
+    """A category query's views as indices into ``fused``: (per view, what it lifts; what it shows), or
+    (None, None) where ``multi_support`` is off (or no view's mask is known): phase 1 then keeps the
+    clusters by size and phases 2-3 pick by shape (cluster.py)."""
+    if not (cfg.multi_support and masks is not None and len(masks) == len(lifted)):
+        return None, None
+    shows = [m.visible for m in masks]
+    table = IdTable.numbering(fused, expected_lookups=sum(len(v) for v in [*lifted, *shows]))
+
+    def index(ids):  # sorted ids -> their sorted indices into fused (those not in it left out)
+        k = table.lookup(ids)
+        return k[k >= 0].astype(np.int64)
+
+    return [index(p) for p in lifted], [index(v) for v in shows]
 
 
 def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig) -> list[np.ndarray]:
@@ -228,7 +248,12 @@ def _category(positions, fused: np.ndarray, ev: Evidence, cfg: QueryConfig, t: d
     t0 = time.perf_counter()
     pts = positions.take(fused).astype(np.float64)
     params = ClusterParams.of(cfg)
-    eps1, members = phase1_all(pts, params, min_size=cfg.multi_min_size, min_fraction=cfg.multi_min_fraction)
+    view_hits, view_seen = _multi_views(fused, ev.lifted, ev.masks, cfg)
+    eps1, members = phase1_all(pts, params, min_size=cfg.multi_min_size, min_fraction=cfg.multi_min_fraction,
+                               view_hits=view_hits, view_seen=view_seen, parts=cfg.multi_parts)
+    by_views = view_hits is not None and eps1 > 0
+    if by_views:  # each cluster's share of every view, numbered within it: split once
+        hits, seen = split_views(members, len(fused), view_hits), split_views(members, len(fused), view_seen)
     world_up = _completion_up(ev, cfg)
     shows = GroupCovering(ev.masks, [fused[m] for m in members])  # each view's mask Gaussians split once
     t1 = time.perf_counter()
@@ -237,7 +262,11 @@ def _category(positions, fused: np.ndarray, ev: Evidence, cfg: QueryConfig, t: d
         k, c1 = job
         spent = dict.fromkeys(_INSTANCE_STAGES, 0.0)
         s0 = time.perf_counter()
-        core = fused[tighten_one(pts, c1, eps1, params)]  # fused is sorted: so is core
+        if by_views:
+            core = fused[c1[tighten_one(pts[c1], np.arange(len(c1)), eps1, params, view_hits=hits[k],
+                                        view_seen=seen[k])]]
+        else:
+            core = fused[tighten_one(pts, c1, eps1, params)]  # fused is sorted: so is core
         s1 = time.perf_counter()
         kept = core
         if len(core) and cfg.consistency > 0:
