@@ -4,7 +4,8 @@ instances, and how fast, on labelled scenes (the 10^6 serve city and the retriev
     python bench/category.py --scenes bench/out/city1m bench/out/retrieval/city-s640 ... \
         --arm base: --arm fused:query.multi_fusion=true --md bench/results/category.md
 
-Per scene, one resident session (every query view rendered once, qg serve's warm state); per arm (a name and
+``--masks combo``: the annotations dilated by 4 px, 20% of the views' masks dropped and 2 blobs added per view
+(bench/retrieval.py's combination). Per scene, one resident session (every query view rendered once, qg serve's warm state); per arm (a name and
 ``--set`` overrides) and category: the query "<category>" with multi, timed in process (the lift made afresh,
 as a new text to a warm server), and per true instance of the category its best 3D IoU over the answer's
 instances (1.0: some instance is exactly it; a merged pair, a split or a miss scores lower), and per returned
@@ -31,6 +32,7 @@ from qg_dist.config import Config, apply_overrides, parse_assignment  # noqa: E4
 from qg_dist.run.session import QuerySession  # noqa: E402
 from qg_dist.scene.labels import read_instances  # noqa: E402
 from qg_dist.segment.annotations import AnnotationSegmenter, source_masks  # noqa: E402
+from qg_dist.segment.degrade import Degradation  # noqa: E402
 from qg_dist.sources import open_source  # noqa: E402
 from hostinfo import load, machine  # noqa: E402
 
@@ -61,13 +63,16 @@ def match(labels: np.ndarray, truth_ids: list[int], answer: list[np.ndarray]) ->
     return best_true.tolist(), best_pred.tolist()
 
 
-def run_scene(d: Path, arms: list[tuple[str, Config]], repeats: int) -> list[dict]:
+MASKS = {"clean": Degradation(), "combo": Degradation(dilate=4, drop=0.2, blobs=2)}  # bench/retrieval.py's
+
+
+def run_scene(d: Path, arms: list[tuple[str, Config]], repeats: int, masks: str = "clean") -> list[dict]:
     source = open_source(d / "scene.ply").labelled(None)
     _, inst = read_instances(d / "instances.json")
     labels = np.load(d / "labels.npy")
     cams = read_cameras_json(d / "cameras.json")
     cats = sorted({i.category for i in inst})
-    seg = AnnotationSegmenter(inst, render_masks=source_masks(source))
+    seg = AnnotationSegmenter(inst, degradation=MASKS[masks], render_masks=source_masks(source))
     rows = []
     with QuerySession(source, cams, arms[0][1], seg, resident=True) as s:
         t0 = time.perf_counter()
@@ -138,6 +143,8 @@ def main() -> int:
     ap.add_argument("--arm", action="append", default=[], metavar="NAME:SEC.KEY=VALUE,...",
                     help="a configuration to compare (default: base:, the defaults)")
     ap.add_argument("--repeats", type=int, default=1, help="timed runs per category and arm (the median)")
+    ap.add_argument("--masks", choices=sorted(MASKS), default="clean",
+                    help="the annotations' masks as they are, or degraded as bench/retrieval.py's combo")
     ap.add_argument("--md", help="also prepend the report to this file")
     ap.add_argument("--json", help="write the rows here")
     args = ap.parse_args()
@@ -145,7 +152,7 @@ def main() -> int:
     t0 = time.perf_counter()
     rows = []
     for d in args.scenes:
-        rows += run_scene(Path(d), arms, args.repeats)
+        rows += run_scene(Path(d), arms, args.repeats, args.masks)
     cmd = "python bench/category.py " + " ".join(sys.argv[1:])
     text = "\n".join(report(rows, [a for a, _ in arms], cmd, time.perf_counter() - t0))
     print(text)
