@@ -7,9 +7,10 @@ be core), joined back before each instance is tightened (qg_dist/query/cluster.p
 A part joins the main cluster holding the point nearest to any of its points when that point lies within
 ``eps``; a part joined this way passes its main on to the parts touching it (rounds until none joins). A
 part that touches none joins the main whose box (grown by eps) holds its centroid (a canopy's loose leaves,
-the nearest such main), else it stays on its own (the only bollard of a street, a category of small things). Exact and O(n) memory: the points on a grid of edge eps (the
-DBSCAN grid of qg_dist/query/dbscan.py), each part point scanning the 27 cells around its own;
-``attach_reference`` is the brute-force reference it is tested against.
+the nearest such main), else it stays on its own (the only bollard of a street, a category of small
+things). Exact and O(n) memory: the points on a grid of edge eps (the DBSCAN grid of
+qg_dist/query/dbscan.py), each part point scanning the 27 cells around its own; ``attach_reference`` is the
+brute-force reference it is tested against.
 """
 
 from __future__ import annotations
@@ -51,8 +52,7 @@ def _nearest_owned(pts_s, ukeys, starts, ny, nz, eps2, owner_s, todo):
     return best, who
 
 
-def _decide(labels: np.ndarray, owner: dict, pending: set, cand_label: np.ndarray, d2: np.ndarray,
-            who: np.ndarray) -> dict:
+def _decide(pending: set, cand_label: np.ndarray, d2: np.ndarray, who: np.ndarray) -> dict:
     """{part: the owner its nearest owned point within eps has} for the pending parts that touch one."""
     joined = {}
     for c in pending:
@@ -83,7 +83,7 @@ def attach(points: np.ndarray, labels: np.ndarray, mains, parts, eps: float) -> 
     while pending:
         todo = np.flatnonzero(np.isin(lab_s, np.asarray(sorted(pending), np.int64)))
         d2, who = _nearest_owned(pts_s, ukeys, starts, ny, nz, float(eps) * float(eps), owner_s, todo)
-        joined = _decide(labels, owner, pending, lab_s[todo], d2, who)
+        joined = _decide(pending, lab_s[todo], d2, who)
         if not joined:
             break
         for c, m in joined.items():

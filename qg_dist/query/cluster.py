@@ -135,9 +135,15 @@ def _supported(labels: np.ndarray, view_hits: list[np.ndarray], quorum: float,
         return np.zeros(0, bool)
     ok = lifted >= quorum * lifted.max()
     if view_seen is not None:
-        visible = np.maximum(_views_seen(labels, view_seen), lifted)  # lifted implies visible
-        ok |= (lifted >= 2) & (lifted >= 0.5 * (1.0 + quorum) * visible)
+        ok |= _visible_share(labels, lifted, view_seen, quorum)
     return ok
+
+
+def _visible_share(labels: np.ndarray, lifted: np.ndarray, view_seen: list[np.ndarray], quorum: float) -> np.ndarray:
+    """bool [clusters]: lifted (``lifted``: views per cluster) in >= 2 views and in >= (1 + quorum) / 2 of the
+    views it is visible in."""
+    visible = np.maximum(_views_seen(labels, view_seen), lifted)  # lifted implies visible
+    return (lifted >= 2) & (lifted >= 0.5 * (1.0 + quorum) * visible)
 
 
 def _join_touching(points: np.ndarray, labels: np.ndarray, chosen: np.ndarray, view_hits: list[np.ndarray],
@@ -330,23 +336,20 @@ def visibly_supported(labels: np.ndarray, view_hits: list[np.ndarray], quorum: f
     """bool [clusters]: lifted in >= 2 views and in >= (1 + quorum) / 2 of the views it is visible in: the
     second half of ``_supported``, which compares a cluster with no other (a category's instances are seen
     by as many views as happen to face them)."""
-    lifted = _views_seen(labels, view_hits)
-    visible = np.maximum(_views_seen(labels, view_seen)[:len(lifted)], lifted)
-    return (lifted >= 2) & (lifted >= 0.5 * (1.0 + quorum) * visible)
+    return _visible_share(labels, _views_seen(labels, view_hits), view_seen, quorum)
 
 
 def phase1_all(points: np.ndarray, params: ClusterParams | None = None, *, min_size: int = 20,
                min_fraction: float = 0.02, view_hits: list[np.ndarray] | None = None,
                view_seen: list[np.ndarray] | None = None, parts: bool = True) -> tuple[float, list[np.ndarray]]:
     """Phase 1 of the multi-instance variant: (eps1, its clusters as sorted indices into ``points``, in label
-    order): every cluster with >= max(min_size, min_fraction * n) points, and with ``view_hits`` and
-    ``view_seen`` (per view, the indices of the points it lifts and of those visible in it) and ``parts``
-    also every
+    order): every cluster with >= max(min_size, min_fraction * n) points; with ``view_hits`` and ``view_seen``
+    (per view, the indices of the points it lifts and of those visible in it) and ``parts``, also every
     smaller one ``visibly_supported`` (a bollard among buildings, the 30th car of a street: a share of n or a
     count of points is one scene's scale; a blob of a wrong mask is lifted in one or two of the views that
-    see it), joined to the large cluster it touches (within eps1, through other such parts: query/attach.py)
-    or on its own where it touches none. eps1 is 0 when phase 1 does not run (at most min_samples points, or no spread:
-    the points are one cluster then)."""
+    see it), joined to the large cluster it touches or lies in the box of (query/attach.py), else on its
+    own. eps1 is 0 when phase 1 does not run (at most min_samples points, or no spread: the points are one
+    cluster then)."""
     params = ClusterParams.of() if params is None else params
     pts = np.asarray(points, np.float64)
     if len(pts) <= params.min_samples:
@@ -362,8 +365,8 @@ def phase1_all(points: np.ndarray, params: ClusterParams | None = None, *, min_s
     big = sizes >= max(min_size, min_fraction * len(pts))
     if view_hits is None or view_seen is None or not parts:
         return eps1, _members(labels, np.flatnonzero(big))
-    parts = np.flatnonzero(visibly_supported(labels, view_hits, params.view_quorum, view_seen) & ~big)
-    owner = attach(pts, labels, np.flatnonzero(big), parts, eps1)  # a part touching a large cluster is of it
+    small = np.flatnonzero(visibly_supported(labels, view_hits, params.view_quorum, view_seen) & ~big)
+    owner = attach(pts, labels, np.flatnonzero(big), small, eps1)  # a part touching a large cluster is of it
     kept = sorted(owner)
     groups: dict[int, list[np.ndarray]] = {}
     for c, m in zip(kept, _members(labels, np.asarray(kept, np.int64))):
@@ -404,6 +407,13 @@ def tighten_one(points: np.ndarray, c1: np.ndarray, eps1: float, params: Cluster
     return _tighten(np.asarray(points, np.float64), c1, eps1, params, ClusterTrace(), view_hits, view_seen)
 
 
+def tighten_in_views(points: np.ndarray, c1: np.ndarray, eps1: float, params: ClusterParams,
+                     hits: list[np.ndarray], seen: list[np.ndarray]) -> np.ndarray:
+    """``tighten_one`` of cluster ``c1`` (sorted indices into points) on its own points, with its views'
+    hits and visibility numbered within it (``split_views``): indices into ``points``, sorted."""
+    return c1[tighten_one(points[c1], np.arange(len(c1)), eps1, params, view_hits=hits, view_seen=seen)]
+
+
 def multi_stage_all(points: np.ndarray, params: ClusterParams | None = None, *, min_size: int = 20,
                     min_fraction: float = 0.02, view_hits: list[np.ndarray] | None = None,
                     view_seen: list[np.ndarray] | None = None, parts: bool = True) -> list[np.ndarray]:
@@ -418,8 +428,7 @@ def multi_stage_all(points: np.ndarray, params: ClusterParams | None = None, *, 
         out = thread_map(lambda c1: tighten_one(pts, c1, eps1, params), members, cost=len)
     else:
         hits, seen = split_views(members, len(pts), view_hits), split_views(members, len(pts), view_seen)
-        out = thread_map(lambda k: members[k][tighten_one(pts[members[k]], np.arange(len(members[k])), eps1, params,
-                                                          view_hits=hits[k], view_seen=seen[k])],
+        out = thread_map(lambda k: tighten_in_views(pts, members[k], eps1, params, hits[k], seen[k]),
                          range(len(members)), cost=lambda k: len(members[k]))
     return sorted(out, key=len, reverse=True)
 

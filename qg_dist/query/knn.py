@@ -10,10 +10,10 @@ of cells around its own, nearest first, and stops once it holds k + 1 candidates
 the visited shells cover, so the answer is exact for any cell edge (tested against scipy's cKDTree). Points
 on surfaces (lifted candidates: facades, canopies) fill a few cells of their box, each with many points: a
 pilot of ~256 queries on that grid measures the k-th distance, and the grid is made again with that edge (as
-far as the cell bound allows), so a query scans ~50 points instead of ~300 (3x faster on a building's
-candidates). Queries go in the order of their cells (the points they read stay in cache), and a row of
-cells along x is one run of the sorted points. It replaces a cKDTree whose
-import alone (scipy.spatial, ~0.6 s) was a tenth of a warm query. Memory: O(n) for the sorted points and
+far as the cell bound allows), so a query scans ~50 points instead of ~300 (a building's 20,000 queries:
+14-15 ms instead of 18-19 ms; what is left is the walk over the shells' cells). Queries go in the order
+of their cells (the points they read stay in cache), and a row of cells along x is one run of the sorted
+points. It replaces a cKDTree whose import alone (scipy.spatial, ~0.6 s) was a tenth of a warm query. Memory: O(n) for the sorted points and
 their cell keys, O(cells) offsets with cells <= 8 n; time ~ O(m k) for points spread over surfaces.
 
 With a ``radius`` (``nearest_within``), a query farther than it from the points' bounding box is answered at

@@ -16,7 +16,7 @@ import numpy as np
 from qg_dist.cameras.up import up_from_cameras
 from qg_dist.config import QueryConfig
 from qg_dist.query.cluster import (ClusterParams, multi_stage, multi_stage_all, phase1_all, single_hdbscan, split_views,
-                                   tighten_one)
+                                   tighten_in_views, tighten_one)
 from qg_dist.query.complete import complete_instance
 from qg_dist.query.consistency import GroupCovering, consistency, consistent, covering, covering_many
 from qg_dist.query.candidates import ViewCandidates
@@ -263,8 +263,7 @@ def _category(positions, fused: np.ndarray, ev: Evidence, cfg: QueryConfig, t: d
         spent = dict.fromkeys(_INSTANCE_STAGES, 0.0)
         s0 = time.perf_counter()
         if by_views:
-            core = fused[c1[tighten_one(pts[c1], np.arange(len(c1)), eps1, params, view_hits=hits[k],
-                                        view_seen=seen[k])]]
+            core = fused[tighten_in_views(pts, c1, eps1, params, hits[k], seen[k])]
         else:
             core = fused[tighten_one(pts, c1, eps1, params)]  # fused is sorted: so is core
         s1 = time.perf_counter()
