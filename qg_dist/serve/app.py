@@ -36,6 +36,7 @@ from starlette.responses import FileResponse, HTMLResponse, JSONResponse, Respon
 from starlette.routing import Route
 
 from qg_dist.errors import QGInputError
+from qg_dist.serve.encode import FastJSONResponse
 from qg_dist.serve.service import NotFound, NotReady, Service
 
 MAX_BODY = 64 << 10
@@ -156,14 +157,14 @@ def make_app(service: Service, token: str) -> Starlette:
 
     async def query(request: Request):
         text, multi = parse_query(await _json_body(request))
-        return JSONResponse(await run_in_threadpool(service.query, text, multi))
+        return FastJSONResponse(await run_in_threadpool(service.query, text, multi))
 
     async def select(request: Request):
         view, points, labels, box = parse_select(await _json_body(request))
-        return JSONResponse(await run_in_threadpool(service.select, view, points, labels, box))
+        return FastJSONResponse(await run_in_threadpool(service.select, view, points, labels, box))
 
     async def answer(request: Request):
-        return JSONResponse(service.answer(request.path_params["slug"]).json())
+        return FastJSONResponse(service.answer(request.path_params["slug"]).json())
 
     async def views(request: Request):
         return JSONResponse({"views": service.views()})

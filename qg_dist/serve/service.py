@@ -72,11 +72,12 @@ class Answer:
         self._n = n
 
     def json(self) -> dict:
+        """The API's body (serve/encode.py writes it): each instance's ``gaussian_ids`` an int64 array."""
         out = {"kind": self.kind, "query": self.text, "slug": self.slug, "seconds": round(self.seconds, 4),
                "timings": {k: round(float(v), 4) for k, v in self.result.timings.items()},
                "views_used": int(self.result.views_used),
                "instances": [{"rank": int(r["rank"]), "n_gaussians": int(r["n_gaussians"]),
-                              "gaussian_ids": np.asarray(r["gaussian_ids"]).tolist(),
+                              "gaussian_ids": np.ascontiguousarray(r["gaussian_ids"], np.int64),  # serve/encode.py
                               "centroid": list(r["centroid"]), "bbox_min": list(r["bbox_min"]),
                               "bbox_max": list(r["bbox_max"]), "score": float(r["score"])} for r in self.rows]}
         out.update(self.extra)
