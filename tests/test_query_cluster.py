@@ -184,7 +184,7 @@ def test_phase1_takes_a_thin_part_cut_off_at_its_joint_when_the_views_that_see_i
     from qg_dist.query.dbscan import dbscan
 
     pts = _lamp()
-    p = ClusterParams.of()
+    p = ClusterParams(**{**ClusterParams.of().__dict__, "peer_join": False})  # the blob: a peer (its own test)
     labels = dbscan(pts, knn_scale(pts, p.knn_k, p.eps_quantile), p.min_samples)
     assert len(set(labels[:400]) - {-1}) == 1 and len(set(labels[400:500]) - {-1}) == 1
     assert labels[450] != labels[0]  # the precondition: the pole is a cluster of its own
@@ -265,7 +265,7 @@ def test_phase1_joins_the_parts_the_masks_join_and_not_another_object():
 
     pts, views = _split_lamp_views()
     head, base, other = np.arange(300), np.arange(300, 450), np.arange(450, 650)
-    p = ClusterParams.of()
+    p = ClusterParams(**{**ClusterParams.of().__dict__, "peer_join": False})  # its own test below
     labels = dbscan(pts, knn_scale(pts, p.knn_k, p.eps_quantile), p.min_samples)
     assert labels[0] != labels[350] and labels[0] != labels[500]  # three clusters, far apart in 3D
     # every view lifts and sees the head and the base; four of them also lift the other lamp (a second
@@ -299,7 +299,7 @@ def test_hull_join_takes_a_side_other_views_lift_and_not_an_object_the_masks_kee
     # both the head and the base; the base is inside the masks of views 0-3 (the pole's box takes it)
     hits = [np.concatenate([head, other]) if v < 4 else base for v in range(6)]
     seen = hits
-    p = ClusterParams.of()
+    p = ClusterParams(**{**ClusterParams.of().__dict__, "peer_join": False})  # its own test below
 
     def hull(core):
         shown = covering(views, core)
@@ -335,3 +335,36 @@ def test_attach_equals_its_brute_force_reference(seed):
     assert attach(pts, labels, mains, parts, 1000.0)[11] in mains  # everything touches at that eps
     small = attach(pts, labels, mains, parts, 1e-3)  # nothing touches: boxes only
     assert small == attach_reference(pts, labels, mains, parts, 1e-3) and small[11] == 11
+
+
+def test_peer_join_takes_a_large_part_every_view_lifts_and_not_small_pieces_or_another_object():
+    """query.peer_join: a lamp whose pole no view sees (a canopy hides it): head and base far apart, both
+    lifted in every view that sees them; a small far piece lifted as well (a stand's foot under a leaking
+    mask: < min_sub_fraction of the head); another object lifted by 4 of the 6 views that see it."""
+    from qg_dist.query.cluster import ClusterParams, knn_scale, multi_stage
+    from qg_dist.query.dbscan import dbscan
+
+    rng = np.random.default_rng(3)
+    head = rng.normal((0, 0, 4.0), 0.15, (300, 3))
+    base = rng.normal((0, 0, 0.5), 0.12, (150, 3))
+    foot = rng.normal((0, 1.5, 0.2), 0.03, (25, 3))
+    other = rng.normal((3.0, 0, 4.0), 0.15, (200, 3))
+    pts = np.concatenate([head, base, foot, other])
+    H, B, F, O = np.arange(300), np.arange(300, 450), np.arange(450, 475), np.arange(475, 675)
+    on = ClusterParams(**{**ClusterParams.of().__dict__, "peer_join": True})
+    off = ClusterParams(**{**on.__dict__, "peer_join": False})
+    labels = dbscan(pts, knn_scale(pts, on.knn_k, on.eps_quantile), on.min_samples)
+    assert len({labels[H[0]], labels[B[0]], labels[F[0]], labels[O[0]]}) == 4  # four clusters, far apart
+    hits = [np.concatenate([H, B, F] + ([O] if v < 4 else [])) for v in range(6)]
+    seen = [np.arange(len(pts)) for _ in range(6)]
+    got, _ = multi_stage(pts, on, view_hits=hits, view_seen=seen)
+    assert np.isin(H, got).mean() > 0.9 and np.isin(B, got).mean() > 0.9
+    assert np.isin(F, got).sum() == 0  # lifted everywhere, but 25 points against the head's 300
+    assert np.isin(O, got).sum() == 0  # competes (4 of 6 views), but not lifted where it is visible
+    alone, _ = multi_stage(pts, off, view_hits=hits, view_seen=seen)
+    assert np.isin(B, alone).sum() == 0 and np.isin(H, alone).mean() > 0.9  # off: the largest alone
+    # the base seen by only 2 of the 6 views (the other 4 do not see it): under the quorum, not a peer
+    few = [np.concatenate([H, B] if v < 2 else [H]) for v in range(6)]
+    few_seen = [np.concatenate([H, B] if v < 2 else [H]) for v in range(6)]
+    got, _ = multi_stage(pts[:450], on, view_hits=few, view_seen=few_seen)
+    assert np.isin(B, got).sum() == 0

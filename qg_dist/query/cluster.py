@@ -18,6 +18,13 @@ The paper leaves the sub-steps loose; here they are exactly:
   views it is visible in and in at least two. A thin part wins pixels in fewer views than the body, but
   where it is visible the mask covers it; a blob or another structure is visible in many views and lifted
   in one or two (measured on the tuning regimes: parts 0.90-1.00, blobs 0.14-0.50).
+  With ``params.peer_join`` C1 first takes, however far, every *peer*: a cluster that competed with it (lifted
+  by >= quorum times the best-seen cluster's views), lifted in >= (1 + quorum) / 2 of the views it is
+  visible in, and holding >= min_sub_fraction of C1's points. An object whose joint no view sees comes
+  out of phase 1 as two such clusters (a street lamp's head over a pole a canopy hides, a floor lamp's
+  shade over its stand); the pieces a leaking mask takes along (a guitar stand's feet under SAM's masks,
+  1-2% of the guitar each) are too small to be peers. It also takes a neighbouring object that the masks
+  take in most views (measured in BENCHMARKS.md, "2026-12-25 morning: peers").
   With ``view_parts`` (per view, the connected component of the mask each lifted point projects into,
   qg_dist/query/mask_parts.py) the join also takes a supported cluster however far it is when the views
   that lift both put it in one mask component with C1 (in >= 2 views and >= (1 + quorum) / 2 of them): a
@@ -72,6 +79,7 @@ class ClusterParams:
     view_quorum: float
     phase2: str = "supported"
     visible_support: bool = False
+    peer_join: bool = False
     sample: int = KNN_SAMPLE
     seed: int = SEED
 
@@ -81,7 +89,8 @@ class ClusterParams:
         return cls(knn_k=q.knn_k, eps_quantile=q.eps_quantile, min_samples=q.min_samples,
                    split_factor=q.split_factor, min_sub_fraction=q.min_sub_fraction,
                    strict_quantile=q.strict_quantile, strict_min_samples=q.strict_min_samples,
-                   view_quorum=q.view_quorum, phase2=q.phase2_select, visible_support=q.visible_support)
+                   view_quorum=q.view_quorum, phase2=q.phase2_select, visible_support=q.visible_support,
+                   peer_join=q.peer_join)
 
 
 @dataclass
@@ -148,19 +157,31 @@ def _visible_share(labels: np.ndarray, lifted: np.ndarray, view_seen: list[np.nd
 
 def _join_touching(points: np.ndarray, labels: np.ndarray, chosen: np.ndarray, view_hits: list[np.ndarray],
                    quorum: float, view_seen: list[np.ndarray], eps: float,
-                   view_parts: list[np.ndarray] | None = None, hull=None) -> np.ndarray:
+                   view_parts: list[np.ndarray] | None = None, hull=None,
+                   peers: float | None = None) -> np.ndarray:
     """``chosen`` (indices of one cluster) and every supported cluster with a point within ``eps`` of it,
     or (``view_parts``: per view, the mask component of each of its hits, query/mask_parts.py) that the
     masks join to it, or (``hull(core)(idx)``: the mask-consistency scores of points ``idx`` in the views
     that show ``core``, NaN without evidence) that lies inside the masks of the views showing ``chosen``,
-    repeated until none is left (sorted indices)."""
+    repeated until none is left (sorted indices). With ``peers`` (a share), first every cluster however far
+    that competed with ``chosen`` (lifted by >= quorum times the best-seen cluster's views), is lifted in
+    >= (1 + quorum) / 2 of the views it is visible in (``_visible_share``) and holds >= peers * |chosen|
+    points: two large parts of one object that no view sees joined (module docstring)."""
     supported = _supported(labels, view_hits, quorum, view_seen)
     own = int(labels[chosen[0]])
     others = {int(c): np.flatnonzero(labels == c) for c in np.flatnonzero(supported) if c != own}
+    members, member_labels = [chosen], {own}
+    if peers is not None and others:  # the clusters that competed with chosen, lifted wherever visible
+        lifted = _views_seen(labels, view_hits)
+        big = np.bincount(labels[labels >= 0], minlength=len(lifted)) >= peers * len(chosen)
+        strong = (lifted >= quorum * lifted.max()) & _visible_share(labels, lifted, view_seen, quorum) & big
+        for c in np.flatnonzero(strong):
+            if int(c) in others:
+                members.append(others.pop(int(c)))
+                member_labels.add(int(c))
     parts = _cluster_parts(labels, view_hits, view_parts) if view_parts is not None and others else None
     score = hull(chosen) if hull is not None and others else None  # the views showing chosen: found once
     inside = {c: _inside_hull(score(idx), quorum) for c, idx in others.items()} if score is not None else {}
-    members, member_labels = [chosen], {own}
     while others:  # one grid over the members per round; a chain of parts takes a round per link
         keys = list(others)
         cand = np.concatenate([others[c] for c in keys])
@@ -324,7 +345,8 @@ def multi_stage(points: np.ndarray, params: ClusterParams | None = None, *,
     c1 = _largest(labels, view_hits, params.view_quorum)
     seen = view_seen if (params.visible_support and view_hits is not None) else None
     if seen is not None and len(c1):
-        c1 = _join_touching(pts, labels, c1, view_hits, params.view_quorum, seen, eps1, view_parts, hull)
+        c1 = _join_touching(pts, labels, c1, view_hits, params.view_quorum, seen, eps1, view_parts, hull,
+                            peers=params.min_sub_fraction if params.peer_join else None)
     trace.sizes.append(len(c1))
     if len(c1) == 0:
         return c1, trace
