@@ -24,7 +24,7 @@ The paper leaves the sub-steps loose; here they are exactly:
   out of phase 1 as two such clusters (a street lamp's head over a pole a canopy hides, a floor lamp's
   shade over its stand); the pieces a leaking mask takes along (a guitar stand's feet under SAM's masks,
   1-2% of the guitar each) are too small to be peers. It also takes a neighbouring object that the masks
-  take in most views (measured in BENCHMARKS.md, "2026-12-25 morning: peers").
+  take in most views (measured in BENCHMARKS.md, "2026-12-25 peers").
   With ``view_parts`` (per view, the connected component of the mask each lifted point projects into,
   qg_dist/query/mask_parts.py) the join also takes a supported cluster however far it is when the views
   that lift both put it in one mask component with C1 (in >= 2 views and >= (1 + quorum) / 2 of them): a
