@@ -87,7 +87,7 @@ class QueryConfig:
     view_quorum: float = _f(0.5, "views: a cluster competes when lifted by >= this share of the best-seen cluster's views",
                             ge=0.0, le=1.0)
     visible_support: bool = _f(True, "views: a (sub-)cluster lifted in >= (1 + view_quorum) / 2 of the views it is visible in (and in >= 2) is supported however few views see it (a thin part), and phase 1's cluster also takes the supported clusters within eps of it (a part DBSCAN cut off at a joint of non-core points: a lamp's pole under its head)")
-    peer_join: bool = _f(True, "views: phase 1's cluster also takes, however far, every cluster that competed with it (lifted by >= view_quorum times the best-seen cluster's views) and is lifted in >= (1 + view_quorum) / 2 of the views it is visible in (and in >= 2): an object whose joint no view sees (a lamp's head over a pole hidden by a canopy, a floor lamp's shade over its stand)")
+    peer_join: bool = _f(True, "views: phase 1's cluster also takes, however far, every cluster that competed with it (lifted by >= view_quorum times the best-seen cluster's views) and is lifted in >= (1 + view_quorum) / 2 of the views it is visible in (and in >= 2), and holds >= min_sub_fraction of its points: an object whose joint no view sees (a lamp's head over a pole hidden by a canopy, a floor lamp's shade over its stand)")
     mask_join: bool = _f(False, "views: phase 1's join also takes a supported cluster however far it is when the views that lift both put it in one connected component of their masks with the chosen cluster (a lamp's head and base, the pole between winning no pixel; off: it also takes what a segmenter leaks into in every view, a guitar's stand)")
     hull_join: bool = _f(False, "views: phase 1's join also takes a supported cluster however far it is when it lies inside the masks of the views that show the chosen cluster (mask consistency >= 0.5 for (1 + view_quorum) / 2 of its points with evidence): a building's side that other views lift")
     knn_k: int = _f(8, "k of the k-NN distance that adapts the DBSCAN eps to the point density", ge=1)
@@ -96,7 +96,7 @@ class QueryConfig:
     phase2_select: str = _f("supported", "phases 2 and 3 drop the sub-clusters lifted by too few views (supported) or keep the tightest sub-cluster, then the largest (tightest, the paper)",
                             choices=("supported", "tightest"))
     split_factor: float = _f(0.5, "phase 2 splits C1 with eps = split_factor * eps1", gt=0.0, le=1.0)
-    min_sub_fraction: float = _f(0.1, "phase 2 (tightest): candidates hold at least this share of C1", ge=0.0, le=1.0)
+    min_sub_fraction: float = _f(0.1, "phase 2 (tightest): candidates hold at least this share of C1; peer_join: a peer holds at least this share of phase 1's cluster", ge=0.0, le=1.0)
     strict_quantile: float = _f(0.85, "phase 3: eps = this quantile of the k-NN distances inside C2", gt=0.0, le=1.0)
     strict_min_samples: int = _f(9, "phase 3 DBSCAN min_samples", ge=1)
     hdbscan_min_cluster_size: int = _f(20, "min_cluster_size of the HDBSCAN ablation", ge=2)
