@@ -156,13 +156,9 @@ def cluster(positions, fused: np.ndarray, lifted: list[np.ndarray], cfg: QueryCo
         hits = seen = parts = hull = None
         if cfg.phase1_select == "views":  # per view, the indices into fused of what it lifts (and shows)
             shows = [m.visible for m in masks] if (cfg.visible_support and masks is not None) else []
-            table = IdTable.numbering(fused, expected_lookups=sum(len(v) for v in [*lifted, *shows]))
-            def index(ids):  # sorted ids -> their sorted indices into fused (those not in it left out)
-                k = table.lookup(ids)
-                return k[k >= 0]
-
-            hits = [index(p) for p in lifted]
-            seen = [index(v) for v in shows] if shows else None
+            both = _indices_into(fused, [*lifted, *shows])
+            hits = both[:len(lifted)]
+            seen = both[len(lifted):] if shows else None
             if cfg.mask_join and seen is not None and masks is not None:
                 parts = lifted_parts(masks, pts, hits)
             if cfg.hull_join and seen is not None and masks is not None:
@@ -185,14 +181,19 @@ def _multi_views(fused: np.ndarray, lifted: list[np.ndarray], masks: list | None
     clusters by size and phases 2-3 pick by shape (cluster.py)."""
     if not (cfg.multi_support and masks is not None and len(masks) == len(lifted)):
         return None, None
-    shows = [m.visible for m in masks]
-    table = IdTable.numbering(fused, expected_lookups=sum(len(v) for v in [*lifted, *shows]))
+    both = _indices_into(fused, [*lifted, *[m.visible for m in masks]])
+    return both[:len(lifted)], both[len(lifted):]
 
-    def index(ids):  # sorted ids -> their sorted indices into fused (those not in it left out)
+
+def _indices_into(fused: np.ndarray, id_sets: list[np.ndarray]) -> list[np.ndarray]:
+    """Per sorted id set, the sorted int64 indices into ``fused`` (sorted, unique) of its ids in it (those
+    not in it left out): the views' hits and visibility as the clustering takes them."""
+    table = IdTable.numbering(fused, expected_lookups=sum(len(v) for v in id_sets))
+    out = []
+    for ids in id_sets:
         k = table.lookup(ids)
-        return k[k >= 0].astype(np.int64)
-
-    return [index(p) for p in lifted], [index(v) for v in shows]
+        out.append(k[k >= 0].astype(np.int64))
+    return out
 
 
 def complete(positions, cores: list[np.ndarray], ev: Evidence, cfg: QueryConfig) -> list[np.ndarray]:

@@ -3,7 +3,8 @@
 A category answer on a 10^6 city carries ~377k ids: ``json.dumps`` of their list takes ~60 ms and
 ``tolist`` ~16 ms, on the event loop, where health checks wait. orjson (the ``serve`` extra) writes an int64
 array as it lies in memory in ~4 ms, the same values as ``json.dumps(..., separators=(",", ":"))`` of its
-list (integers and text byte for byte; a float's form may differ, 3e-7 for 3e-07: tests/test_serve_encode.py). Without orjson the standard library does it, arrays as lists.
+list (integers and text byte for byte; a float's form may differ, 3e-7 for 3e-07:
+tests/test_serve_encode.py). Without orjson the standard library does it, arrays as lists.
 """
 
 from __future__ import annotations
