@@ -407,3 +407,24 @@ def test_bracketed_fusion_equals_estimating_every_candidate():
     assert (lo <= d).all() and (d <= hi).all()
     with pytest.raises(ValueError, match="decide"):
         fuse_views(views, decide="guess")
+
+
+def test_group_by_key_and_views_seen_equal_their_references():
+    from qg_dist.query.cluster import _views_seen, _views_seen_reference
+    from qg_dist.util.radix import group_by_key, group_by_key_reference
+
+    rng = np.random.default_rng(16)
+    for n, k in [(0, 3), (1, 1), (50, 4), (40000, 11), (30000, 1)]:
+        keys = rng.integers(-1, k, n)
+        values = rng.permutation(10**6)[:n]
+        got, want = group_by_key(keys, values, k), group_by_key_reference(keys, values, k)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        assert got[1][-1] == (keys >= 0).sum() and got[0].dtype == values.dtype
+    with pytest.raises(ValueError, match="not below k"):
+        group_by_key(np.array([0, 3]), np.array([5, 6]), 3)
+    for n, c in [(1, 1), (300, 7), (20000, 40)]:
+        labels = rng.integers(-1, c, n)
+        hits = [np.unique(rng.integers(0, n, rng.integers(0, n + 1))) for _ in range(9)] + [np.zeros(0, np.int64)]
+        np.testing.assert_array_equal(_views_seen(labels, hits), _views_seen_reference(labels, hits))
+    assert len(_views_seen(np.full(5, -1), [np.arange(5)])) == 0

@@ -52,12 +52,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 
 from qg_dist.config import QueryConfig
 from qg_dist.query.attach import attach
 from qg_dist.query.dbscan import dbscan
 from qg_dist.query.knn import kth_neighbour_distance, nearest_within
+from qg_dist.util.radix import group_by_key
 from qg_dist.util.threads import thread_map
 
 
@@ -252,7 +254,30 @@ def _mask_separated(parts: list[dict], member_labels: set, c: int, quorum: float
 
 
 def _views_seen(labels: np.ndarray, view_hits: list[np.ndarray]) -> np.ndarray:
-    """[clusters] how many views lift at least one point of each cluster (labels: -1 noise)."""
+    """[clusters] how many views lift at least one point of each cluster (labels: -1 noise): a kernel pass
+    over each view's hits (``_views_seen_reference``: numpy's unique per view)."""
+    n = int(labels.max()) + 1 if len(labels) and labels.max() >= 0 else 0
+    seen = np.zeros(n, np.int64)
+    if n == 0:
+        return seen
+    last = np.full(n, -1, np.int64)  # the last view that counted each cluster
+    lab = np.ascontiguousarray(labels, np.int64)
+    for v, hit in enumerate(view_hits):
+        _count_view(lab, np.ascontiguousarray(hit, np.int64), v, last, seen)
+    return seen
+
+
+@nb.njit(cache=True, nogil=True)
+def _count_view(labels, hit, v, last, seen):  # seen[c] += 1 for each cluster c that view v's hits touch
+    for t in range(hit.shape[0]):
+        c = labels[hit[t]]
+        if c >= 0 and last[c] != v:
+            last[c] = v
+            seen[c] += 1
+
+
+def _views_seen_reference(labels: np.ndarray, view_hits: list[np.ndarray]) -> np.ndarray:
+    """``_views_seen`` by numpy: the reference."""
     n = int(labels.max()) + 1 if len(labels) and labels.max() >= 0 else 0
     seen = np.zeros(n, np.int64)
     for hit in view_hits:
@@ -406,14 +431,10 @@ def split_views(members: list[np.ndarray], n: int, view_idx: list[np.ndarray]) -
         owner[m] = k
         local[m] = np.arange(len(m))
     out: list[list[np.ndarray]] = [[] for _ in members]
-    for idx in view_idx:
-        own = owner[idx]
-        keep = own >= 0
-        own, loc = own[keep], local[idx[keep]]
-        order = np.argsort(own, kind="stable")  # stable: each cluster's indices stay increasing
-        bounds = np.searchsorted(own[order], np.arange(len(members) + 1))
+    for idx in view_idx:  # stable: each cluster's indices stay increasing
+        grouped, bounds = group_by_key(owner[idx], local[idx], len(members))
         for k in range(len(members)):
-            out[k].append(loc[order[bounds[k]:bounds[k + 1]]])
+            out[k].append(grouped[bounds[k]:bounds[k + 1]])
     return out
 
 

@@ -32,6 +32,7 @@ from qg_dist.cameras.model import Camera
 from qg_dist.query.lift import boundary_band
 from qg_dist.render.project import Z_NEAR
 from qg_dist.util.sorted_sets import IdTable, in_sorted, sorted_unique
+from qg_dist.util.radix import group_by_key
 
 
 @dataclass
@@ -93,15 +94,10 @@ class GroupCovering:
             return
         table = IdTable.of_groups([sorted_unique(g) for g in groups],
                                   expected_lookups=sum(len(vm.inside) for vm in views))
-        for vm in views:
-            lab = table.lookup(vm.inside)
-            keep = np.flatnonzero(lab >= 0)
-            if len(keep) == 0:
-                continue
-            order = keep[np.argsort(lab[keep], kind="stable")]  # stable: each group's ids stay sorted
-            ks, starts = np.unique(lab[order], return_index=True)
-            for k, a, b in zip(ks.tolist(), starts, [*starts[1:], len(order)]):
-                self.parts[k].append((vm, vm.inside[order[a:b]]))
+        for vm in views:  # stable: each group's ids stay sorted
+            grouped, bounds = group_by_key(table.lookup(vm.inside), vm.inside, len(groups))
+            for k in np.flatnonzero(bounds[1:] > bounds[:-1]).tolist():
+                self.parts[k].append((vm, grouped[bounds[k]:bounds[k + 1]]))
 
     def covering(self, k: int, core: np.ndarray) -> list[ViewMask]:
         """= ``covering(views, core)`` for ``core`` (ids) inside group ``k``."""
