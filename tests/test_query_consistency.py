@@ -115,3 +115,24 @@ def test_group_covering_equals_covering_for_cores_inside_disjoint_groups():
             got = gc.covering(k, core)
             assert [id(v) for v in got] == [id(v) for v in want]
     assert any(len(gc.covering(k, g)) for k, g in enumerate(groups))
+
+
+def test_the_world_up_comes_from_every_query_view_not_only_those_with_a_mask():
+    """One aerial view pitched 45 degrees down shows the instance: its own image up is tilted 45 degrees, and
+    a roof's support column along it runs diagonally through the scene. The query's other views (no mask
+    for this instance) fix the up; with no other camera known, the mask views' estimate is what is left."""
+    from qg_dist.cameras.model import Camera
+    from qg_dist.query.consistency import ViewMask
+    from qg_dist.query.lift import Votes
+    from qg_dist.query.pipeline import Evidence
+
+    def aerial(name, x, y):
+        return Camera.look_at(name, (x, y, 60.0), (0.0, 0.0, 0.0), width=64, height=48, fov_x_deg=60)
+
+    cams = [aerial("a", -60.0, 0.0), aerial("b", 0.0, -60.0), aerial("c", 60.0, 30.0)]
+    empty = Votes(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    shows = [ViewMask(cams[0], np.zeros((48, 64), bool), 1.0, np.arange(3), np.arange(3))]
+    alone = Evidence(empty, [], 1, shows).up()
+    assert float(alone @ [0, 0, 1]) < 0.8  # the camera's own up: tilted towards it
+    every = Evidence(empty, [], 1, shows, cams).up()
+    np.testing.assert_allclose(every, [0, 0, 1], atol=1e-6)

@@ -75,6 +75,7 @@ class Evidence:
     lifted: list[np.ndarray]  # per view with a mask: sorted ids [m] int64
     views_used: int
     masks: list  # per view with a mask: consistency.ViewMask
+    cameras: list = field(default_factory=list)  # every query view's camera, with a mask or not
 
     def showing(self, core: np.ndarray) -> list:
         """The views with a mask that show the instance ``core`` (consistency.covering)."""
@@ -96,8 +97,12 @@ class Evidence:
         return "box" if len(views) <= cfg.completion_few_views else "convex"
 
     def up(self) -> np.ndarray | None:
-        """The world up from the cameras of the views with a mask (cameras/up.py), None without any."""
-        cams = [m.camera for m in self.masks if m.camera is not None]
+        """The world up from the cameras of every query view (cameras/up.py; those of the views with a mask
+        when none is known), None without any. Not only the views that mask this instance: one oblique
+        camera, or a few facing the same way, give the up only as their own tilted image up (aerial views
+        pitched 45 degrees down tilt a roof's support column 45 degrees), while the query's views together
+        fix it."""
+        cams = self.cameras or [m.camera for m in self.masks if m.camera is not None]
         return up_from_cameras(cams) if cams else None
 
     def consistent(self, positions, ids: np.ndarray, core: np.ndarray, threshold: float,
@@ -125,7 +130,8 @@ def lift(cands: list[ViewCandidates], purity: float, stages: dict) -> Evidence:
         pure = IdTable(votes.ids[share >= purity], expected_lookups=sum(len(p) for p in lifted))
         lifted = [p[pure.contains(p)] for p in lifted]
         stages["purity"] = union_sorted(lifted)
-    return Evidence(votes, lifted, len(with_mask), [m for _, m in per_view])
+    return Evidence(votes, lifted, len(with_mask), [m for _, m in per_view],
+                    [c.camera for c in cands if c.camera is not None])
 
 
 def fuse(positions, lifted: list[np.ndarray], cfg: QueryConfig, multi: bool = False) -> np.ndarray:
