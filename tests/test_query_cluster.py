@@ -1,5 +1,7 @@
 """Grid DBSCAN against scikit-learn, and the multi-stage clustering on scenes with known answers."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -184,7 +186,7 @@ def test_phase1_takes_a_thin_part_cut_off_at_its_joint_when_the_views_that_see_i
     from qg_dist.query.dbscan import dbscan
 
     pts = _lamp()
-    p = ClusterParams(**{**ClusterParams.of().__dict__, "peer_join": False})  # the blob: a peer (its own test)
+    p = replace(ClusterParams.of(), peer_join=False)  # the blob: a peer (its own test)
     labels = dbscan(pts, knn_scale(pts, p.knn_k, p.eps_quantile), p.min_samples)
     assert len(set(labels[:400]) - {-1}) == 1 and len(set(labels[400:500]) - {-1}) == 1
     assert labels[450] != labels[0]  # the precondition: the pole is a cluster of its own
@@ -199,7 +201,7 @@ def test_phase1_takes_a_thin_part_cut_off_at_its_joint_when_the_views_that_see_i
     assert np.isin(without, pole).sum() == 0  # 3 of 8 views: under the quorum, and cut off anyway
     assert np.isin(with_seen, pole).sum() >= 95 and np.isin(with_seen, head).sum() >= 360
     assert np.isin(with_seen, blob).sum() == 0  # supported, but not within eps: another object
-    off = ClusterParams(**{**p.__dict__, "visible_support": False})
+    off = replace(p, visible_support=False)
     assert np.array_equal(multi_stage(pts, off, view_hits=hits, view_seen=seen)[0], without)
 
 
@@ -265,7 +267,7 @@ def test_phase1_joins_the_parts_the_masks_join_and_not_another_object():
 
     pts, views = _split_lamp_views()
     head, base, other = np.arange(300), np.arange(300, 450), np.arange(450, 650)
-    p = ClusterParams(**{**ClusterParams.of().__dict__, "peer_join": False})  # its own test below
+    p = replace(ClusterParams.of(), peer_join=False)  # its own test below
     labels = dbscan(pts, knn_scale(pts, p.knn_k, p.eps_quantile), p.min_samples)
     assert labels[0] != labels[350] and labels[0] != labels[500]  # three clusters, far apart in 3D
     # every view lifts and sees the head and the base; four of them also lift the other lamp (a second
@@ -299,7 +301,7 @@ def test_hull_join_takes_a_side_other_views_lift_and_not_an_object_the_masks_kee
     # both the head and the base; the base is inside the masks of views 0-3 (the pole's box takes it)
     hits = [np.concatenate([head, other]) if v < 4 else base for v in range(6)]
     seen = hits
-    p = ClusterParams(**{**ClusterParams.of().__dict__, "peer_join": False})  # its own test below
+    p = replace(ClusterParams.of(), peer_join=False)  # its own test below
 
     def hull(core):
         shown = covering(views, core)
@@ -351,8 +353,8 @@ def test_peer_join_takes_a_large_part_every_view_lifts_and_not_small_pieces_or_a
     other = rng.normal((3.0, 0, 4.0), 0.15, (200, 3))
     pts = np.concatenate([head, base, foot, other])
     H, B, F, O = np.arange(300), np.arange(300, 450), np.arange(450, 475), np.arange(475, 675)
-    on = ClusterParams(**{**ClusterParams.of().__dict__, "peer_join": True})
-    off = ClusterParams(**{**on.__dict__, "peer_join": False})
+    on = replace(ClusterParams.of(), peer_join=True)
+    off = replace(on, peer_join=False)
     labels = dbscan(pts, knn_scale(pts, on.knn_k, on.eps_quantile), on.min_samples)
     assert len({labels[H[0]], labels[B[0]], labels[F[0]], labels[O[0]]}) == 4  # four clusters, far apart
     hits = [np.concatenate([H, B, F] + ([O] if v < 4 else [])) for v in range(6)]

@@ -141,13 +141,19 @@ def _supported(labels: np.ndarray, view_hits: list[np.ndarray], quorum: float,
                view_seen: list[np.ndarray] | None) -> np.ndarray:
     """bool [clusters]: lifted by >= quorum * the best cluster's views, or (``view_seen``) lifted in >= 2 views
     and in >= (1 + quorum) / 2 of the views it is visible in (module docstring)."""
+    compete, share = _support_terms(labels, view_hits, quorum, view_seen)
+    return compete | share if share is not None else compete
+
+
+def _support_terms(labels: np.ndarray, view_hits: list[np.ndarray], quorum: float,
+                   view_seen: list[np.ndarray] | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """The two halves of ``_supported``, bool [clusters] each: (lifted by >= quorum * the best cluster's views,
+    ``_visible_share``; None without ``view_seen``)."""
     lifted = _views_seen(labels, view_hits)
     if len(lifted) == 0:
-        return np.zeros(0, bool)
-    ok = lifted >= quorum * lifted.max()
-    if view_seen is not None:
-        ok |= _visible_share(labels, lifted, view_seen, quorum)
-    return ok
+        return np.zeros(0, bool), (None if view_seen is None else np.zeros(0, bool))
+    compete = lifted >= quorum * lifted.max()
+    return compete, (None if view_seen is None else _visible_share(labels, lifted, view_seen, quorum))
 
 
 def _visible_share(labels: np.ndarray, lifted: np.ndarray, view_seen: list[np.ndarray], quorum: float) -> np.ndarray:
@@ -169,15 +175,13 @@ def _join_touching(points: np.ndarray, labels: np.ndarray, chosen: np.ndarray, v
     that competed with ``chosen`` (lifted by >= quorum times the best-seen cluster's views), is lifted in
     >= (1 + quorum) / 2 of the views it is visible in (``_visible_share``) and holds >= peers * |chosen|
     points: two large parts of one object that no view sees joined (module docstring)."""
-    supported = _supported(labels, view_hits, quorum, view_seen)
+    compete, share = _support_terms(labels, view_hits, quorum, view_seen)
     own = int(labels[chosen[0]])
-    others = {int(c): np.flatnonzero(labels == c) for c in np.flatnonzero(supported) if c != own}
+    others = {int(c): np.flatnonzero(labels == c) for c in np.flatnonzero(compete | share) if c != own}
     members, member_labels = [chosen], {own}
     if peers is not None and others:  # the clusters that competed with chosen, lifted wherever visible
-        lifted = _views_seen(labels, view_hits)
-        big = np.bincount(labels[labels >= 0], minlength=len(lifted)) >= peers * len(chosen)
-        strong = (lifted >= quorum * lifted.max()) & _visible_share(labels, lifted, view_seen, quorum) & big
-        for c in np.flatnonzero(strong):
+        big = np.bincount(labels[labels >= 0], minlength=len(compete)) >= peers * len(chosen)
+        for c in np.flatnonzero(compete & share & big):
             if int(c) in others:
                 members.append(others.pop(int(c)))
                 member_labels.add(int(c))
