@@ -80,6 +80,10 @@ class QueryConfig:
     max_voxels: int = _f(4096, "voxels of the mean-distance estimator (error bound shrinks as it grows)", ge=8)
     consistency: float = _f(0.5, "keep the clustered instance's Gaussians (and completion's additions) whose centres project into the masks, grown by the band, in at least this share of the views that show the instance (0: off)",
                             ge=0.0, le=1.0)
+    occlusion_votes: str = _f("few-views", "consistency: a view casts no out vote on a Gaussian it does not show where what it shows at that pixel lies in front of it (masks cover what a view shows: a wall behind the buildings across the street is not outside the building's mask there): judged on what completion adds to an instance few views show (few-views: the box hull's, completion_few_views), to every instance (all), or off",
+                               choices=("few-views", "all", "off"))
+    occlusion_margin: float = _f(0.01, "occlusion_votes: in front means nearer the camera by more than this share of the Gaussian's depth",
+                                 ge=0.0, le=0.5)
     cluster: str = _f("multi-stage", "multi-stage (the method), hdbscan (single-pass ablation) or none",
                       choices=("multi-stage", "hdbscan", "none"))
     phase1_select: str = _f("views", "phase 1 keeps the largest cluster among those lifted by enough views (views) or the largest (size, the paper)",

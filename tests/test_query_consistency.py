@@ -136,3 +136,50 @@ def test_the_world_up_comes_from_every_query_view_not_only_those_with_a_mask():
     assert float(alone @ [0, 0, 1]) < 0.8  # the camera's own up: tilted towards it
     every = Evidence(empty, [], 1, shows, cams).up()
     np.testing.assert_allclose(every, [0, 0, 1], atol=1e-6)
+
+
+def test_a_view_casts_no_out_vote_where_what_it_shows_lies_in_front_of_a_gaussian_it_does_not_show():
+    from qg_dist.query.candidates import ViewCandidates, winner_depth
+    from qg_dist.query.positions import ArrayPositions
+    from qg_dist.query.views import RenderedView
+
+    # a camera looking north (+y) at a building's top (y = 0, z 1..2) over a wall across the street
+    # (y = -2, z 0..1): the building's lower half lies behind the wall; to the right of it, open ground
+    cam = Camera.look_at("v", (0, -8, 1), (0, 0, 1), width=64, height=48, fov_x_deg=60)
+    H, W = 48, 64
+    wall = np.stack(np.meshgrid(np.linspace(-3, 0.5, 40), [-2.0], np.linspace(0, 1.0, 12)), -1).reshape(-1, 3)
+    top = np.stack(np.meshgrid(np.linspace(-1, 1, 20), [0.0], np.linspace(1.1, 2, 10)), -1).reshape(-1, 3)
+    ground = np.stack(np.meshgrid(np.linspace(0.8, 3, 20), np.linspace(2, 6, 20), [0.0]), -1).reshape(-1, 3)
+    pts = np.concatenate([wall, top, ground])  # ids 0..479 wall, 480..679 top, 680.. ground
+    # the view's max-weight map: each pixel's nearest point (a z-buffer of the centres)
+    i, j, ok = project_pixels(pts, cam)
+    z = pts @ cam.R[2] + cam.t[2]
+    max_id = np.full((H, W), -1, np.int64)
+    best = np.full((H, W), np.inf)
+    for k in np.argsort(-z):
+        if ok[k]:
+            max_id[j[k], i[k]], best[j[k], i[k]] = k, z[k]
+    view = RenderedView(0, cam, np.zeros((H, W, 3), np.float32), max_id, np.ones((H, W), np.float32))
+    positions = ArrayPositions(pts.astype(np.float32))
+    depth = winner_depth(view, positions)
+    from scipy.ndimage import maximum_filter
+
+    far = maximum_filter(best, size=3, mode="nearest")  # the farthest winner of each pixel's 3x3 (inf: none)
+    assert np.array_equal(np.isinf(depth), np.isinf(far))
+    np.testing.assert_allclose(depth[np.isfinite(far)].astype(np.float64), far[np.isfinite(far)], rtol=1e-3)
+
+    mask = np.isin(max_id, np.arange(480, 680))  # the building's modal mask: its top, where the view shows it
+    c = ViewCandidates.of_view(view, mask)
+    c.totals.depth = depth
+    hidden_wall = np.array([[-0.5, 0.0, 0.5]])  # the building's lower wall: behind the wall across the street
+    beside = np.array([[1.4, 0.0, 0.5]])  # a point beside the building, in front of the open ground
+    ids = np.array([10_000, 10_001])
+    both = np.concatenate([hidden_wall, beside])
+    hi, hj, hok = project_pixels(both, cam)
+    assert hok.all() and not mask[hj, hi].any()  # both land outside the mask
+    assert max_id[hj[0], hi[0]] < 480 and max_id[hj[1], hi[1]] >= 680  # on the wall; on the ground
+    blind = consistency(ids, both, [c.view_mask(occlusion=0.01)])
+    aware = consistency(ids, both, [c.view_mask(occlusion=0.01)], occlusion=True)
+    assert np.array_equal(consistency(ids, both, [c.view_mask()], occlusion=True), blind, equal_nan=True)
+    assert blind.tolist() == [0.0, 0.0]  # without the depth: both voted out
+    assert np.isnan(aware[0]) and aware[1] == 0.0  # behind the wall: no evidence; in front of the ground: out

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -128,14 +130,36 @@ def _views_of(rng, n_views, ids, pts, *, size=(48, 64)):
         mask[rng.integers(0, size[0]), :] = True  # a stray row: pixels of other things
         inside = np.unique(rng.choice(ids, len(ids) // 3))
         visible = np.unique(rng.choice(ids, int(len(ids) * rng.uniform(0.2, 0.9))))
-        views.append(view_mask(cam, mask, int(k % 3), float(rng.uniform(0, 1)), inside, visible))
+        depth = None
+        if k % 2:  # every other view with a winner depth: the occlusion test (some pixels show nothing)
+            depth = rng.uniform(2.0, 10.0, size).astype(np.float16)
+            depth[rng.random(size) < 0.1] = np.inf
+        views.append(view_mask(cam, mask, int(k % 3), float(rng.uniform(0, 1)), inside, visible, depth=depth,
+                               margin=float(rng.choice([0.0, 0.01, 0.2]))))
     return views
+
+
+def test_half_precision_decode_equals_numpy_on_every_bit_pattern():
+    import numba as nb
+
+    from qg_dist.query.consistency import _half
+
+    @nb.njit
+    def decode(bits):
+        out = np.empty(bits.shape[0])
+        for i in range(bits.shape[0]):
+            out[i] = _half(bits[i])
+        return out
+
+    bits = np.arange(1 << 16, dtype=np.uint16)
+    np.testing.assert_array_equal(decode(bits), bits.view(np.float16).astype(np.float64))
 
 
 def test_consistency_kernels_equal_the_numpy_reference():
     from qg_dist.query.consistency import consistency, consistency_reference
 
     rng = np.random.default_rng(5)
+    occluded = 0
     for trial in range(6):
         n = int(rng.integers(1, 400))
         ids = np.unique(rng.integers(0, 5 * n, n))
@@ -144,7 +168,13 @@ def test_consistency_kernels_equal_the_numpy_reference():
         pts[rng.random(len(ids)) < 0.05] *= 20  # far out: behind cameras or out of frame
         views = _views_of(rng, int(rng.integers(1, 7)), np.arange(5 * n), pts)
         for p in (pts, pts.astype(np.float32)):
-            np.testing.assert_array_equal(consistency(ids, p, views), consistency_reference(ids, p, views))
+            for occ in (False, True):
+                np.testing.assert_array_equal(consistency(ids, p, views, occlusion=occ),
+                                              consistency_reference(ids, p, views, occlusion=occ))
+        blind = [dataclasses.replace(vm, depth=None) for vm in views]
+        np.testing.assert_array_equal(consistency(ids, pts, views), consistency(ids, pts, blind, occlusion=True))
+        occluded += int(np.sum(consistency(ids, pts, views, occlusion=True) != consistency(ids, pts, views)))
+    assert occluded > 0  # the depth test dropped out votes in some trials
     assert consistency(np.zeros(0, np.int64), np.zeros((0, 3)), views).shape == (0,)
     assert np.isnan(consistency(ids[:3], pts[:3], [])).all()
 

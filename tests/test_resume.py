@@ -3,6 +3,7 @@ and a changed input never reads a stale entry."""
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -72,6 +73,29 @@ def test_damaged_cache_entry_is_recomputed(job, tmp_path):
     st = _cache_stats(out)
     # the damaged entry's view batch is redone (its 2 views x 2 queries); everything else is loaded
     assert 1 <= st["candidates_computed"] <= 4 and st["candidates_loaded"] >= 12
+    assert main(job + ["--out", str(tmp_path / "plain"), "--no-cache"]) == 0
+    for a, b in zip(_ids(out), _ids(tmp_path / "plain")):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_totals_kept_without_the_winner_depth_are_made_again_and_give_the_same_ids(job, tmp_path):
+    out = tmp_path / "o"
+    assert main(job + ["--out", str(out)]) == 0
+    totals = sorted((out / ".qg-cache").rglob("*.totals.npz"))
+    assert len(totals) == 8
+    for f in totals:  # as an earlier version kept them: no depth
+        with np.load(f) as z:
+            assert z["depth"].dtype == np.float16 and z["depth"].ndim == 2
+            ids, total = z["ids"], z["total"]
+        buf = io.BytesIO()
+        np.savez(buf, ids=ids, total=total)
+        f.write_bytes(buf.getvalue())
+    assert main(job + ["--out", str(out)]) == 0
+    st = _cache_stats(out)
+    assert st["views_rendered"] == 0 and st["views_loaded"] == 8  # the views are read to make the depth again
+    for f in totals:
+        with np.load(f) as z:
+            assert "depth" in z.files
     assert main(job + ["--out", str(tmp_path / "plain"), "--no-cache"]) == 0
     for a, b in zip(_ids(out), _ids(tmp_path / "plain")):
         np.testing.assert_array_equal(a, b)

@@ -18,15 +18,42 @@ from qg_dist.query.views import RenderedView
 
 @dataclass
 class ViewTotals:
-    """What one view shows whatever the query: the Gaussians winning its pixels and how many each wins."""
+    """What one view shows whatever the query: the Gaussians winning its pixels, how many each wins, and
+    (when the scene's centres were given) how far each pixel's winner lies from the camera."""
 
     ids: np.ndarray  # [k] int64 sorted
     total: np.ndarray  # [k] int64
+    depth: np.ndarray | None = None  # [H, W] float16: winner_depth (the farthest winner's z of each 3x3)
 
     @classmethod
-    def of_view(cls, v: RenderedView) -> "ViewTotals":
+    def of_view(cls, v: RenderedView, positions=None) -> "ViewTotals":
+        """``positions`` (qg_dist/query/positions.py): also the winners' depth (``winner_depth``)."""
         ids, _, inv = v.pixel_ids()
-        return cls(ids, np.bincount(inv, minlength=len(ids)).astype(np.int64))
+        depth = None if positions is None else winner_depth(v, positions)
+        return cls(ids, np.bincount(inv, minlength=len(ids)).astype(np.int64), depth)
+
+
+def winner_depth(v: RenderedView, positions) -> np.ndarray:
+    """[H, W] float16: per pixel, the farthest camera-space z of the centres of the max-weight Gaussians of
+    it and its 8 neighbours (inf where any of them shows nothing). What the mask-consistency stage asks of
+    a view about a Gaussian it does not show: does what the view shows there lie in front of it
+    (qg_dist/query/consistency.py)? The farthest of the 3x3: a surface seen at a grazing angle spans a depth
+    range in one pixel (a pixel of a street 20 m away at 10 degrees spans 2% of its depth), so a Gaussian
+    on it that lost its pixel to a nearer one of the same surface is not behind what the pixel's neighbours
+    show; a wall behind a building is behind all of them; at an occluder's outline the pixels beyond it
+    decide. Half precision (a relative error below 0.05%, depths up to 65 km): 2 bytes a pixel for every
+    view a session keeps."""
+    from scipy.ndimage import maximum_filter
+
+    ids, valid, inv = v.pixel_ids()
+    cam = v.camera
+    z = np.full(v.max_id.size, np.inf, np.float32)
+    if len(ids):
+        p = positions.take(ids).astype(np.float64)
+        zi = p @ np.asarray(cam.R, np.float64)[2] + float(np.asarray(cam.t, np.float64).reshape(3)[2])
+        z[valid] = zi[inv]
+    far = maximum_filter(z.reshape(v.max_id.shape), size=3, mode="nearest")
+    return far.astype(np.float16)
 
 
 @dataclass
@@ -69,8 +96,11 @@ class ViewCandidates:
     def has_mask(self) -> bool:
         return bool(self.mask_bits.any())
 
-    def view_mask(self) -> ViewMask:
-        """The mask as the consistency stage sees it (qg_dist/query/consistency.py)."""
+    def view_mask(self, occlusion: float | None = None) -> ViewMask:
+        """The mask as the consistency stage sees it (qg_dist/query/consistency.py); ``occlusion``: the
+        relative depth margin by which what the view shows must lie in front of a Gaussian it does not show
+        for its out vote there to be dropped (None: no such test; nor without the view's depth)."""
+        depth = self.totals.depth if occlusion is not None else None
         if self.camera is None:
             raise ValueError(f"view {self.index}: candidates without their camera")
         made = getattr(self, "grown_crop", None)  # set by run/fastlift.py: the mask and its band on its box
@@ -78,8 +108,10 @@ class ViewCandidates:
             (r0, r1, c0, c1), bits = made
             grown = np.zeros(self.shape, bool)  # = mask | boundary_band(mask, band): the band lies inside the box
             grown[r0:r1, c0:c1] = np.unpackbits(bits, count=(r1 - r0) * (c1 - c0)).reshape(r1 - r0, c1 - c0)
-            return ViewMask(self.camera, grown, float(self.against), self.in_ids, self.totals.ids)
-        return view_mask(self.camera, self.mask, self.band, self.against, self.in_ids, self.totals.ids)
+            return ViewMask(self.camera, grown, float(self.against), self.in_ids, self.totals.ids, depth,
+                            float(occlusion or 0.0))
+        return view_mask(self.camera, self.mask, self.band, self.against, self.in_ids, self.totals.ids,
+                         depth=depth, margin=float(occlusion or 0.0))
 
     def votes(self) -> Votes:
         """Pixels each Gaussian the view sees wins inside the mask, and outside it beyond the boundary band

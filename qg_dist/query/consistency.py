@@ -17,6 +17,13 @@ into its masks in the views that show them, a piece of another structure that a 
 cluster brought along projects outside them, and so does the ground or wall completion's hull would sweep
 in between. ``consistent(x) = s(x) >= threshold`` (NaN passes: no evidence).
 
+A mask is modal: it covers what the view shows of the instance, not what lies behind something else. So a
+view casts no out vote on a Gaussian it does not show where what it shows at that pixel lies in front of
+it, by more than ``margin`` of its depth (the view's per-pixel winner depth, candidates.winner_depth, when
+known): a building's lower walls behind the buildings across the street, the far side of a car behind a
+tree. That view cannot say whether the Gaussian is the instance's; a pixel showing something farther away
+(the ground beside a car) can, and still votes out.
+
 Cost: O(points x views) projections, vectorised per view; memory O(points + one mask).
 """
 
@@ -42,12 +49,14 @@ class ViewMask:
     against: float  # weight of an out vote (lift.negative_weight)
     inside: np.ndarray  # [m] int64 sorted: the Gaussians winning pixels inside the mask
     visible: np.ndarray  # [k] int64 sorted: the Gaussians winning any pixel of the view
+    depth: np.ndarray | None = None  # [H, W] float16: each pixel's winner's camera z (None: no occlusion test)
+    margin: float = 0.0  # relative: what the view shows lies in front of x when its depth < z(x) (1 - margin)
 
 
 def view_mask(camera: Camera, mask: np.ndarray, band: int, against: float, inside: np.ndarray,
-              visible: np.ndarray) -> ViewMask:
+              visible: np.ndarray, *, depth: np.ndarray | None = None, margin: float = 0.0) -> ViewMask:
     m = np.asarray(mask, bool)
-    return ViewMask(camera, m | boundary_band(m, band), float(against), inside, visible)
+    return ViewMask(camera, m | boundary_band(m, band), float(against), inside, visible, depth, float(margin))
 
 
 def covering(views: list[ViewMask], core: np.ndarray, *, min_share: float = 0.02, min_count: int = 3) -> list[ViewMask]:
@@ -118,9 +127,11 @@ def project_pixels(points: np.ndarray, cam: Camera) -> tuple[np.ndarray, np.ndar
     return np.where(ok, u, 0).astype(np.int64), np.where(ok, v, 0).astype(np.int64), ok
 
 
-def consistency_reference(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> np.ndarray:
+def consistency_reference(ids: np.ndarray, points: np.ndarray, views: list[ViewMask], *,
+                          occlusion: bool = False) -> np.ndarray:
     """[n] float64 score s(x) of the Gaussians ``ids`` at centres ``points`` [n, 3] over the voting ``views``
-    (module docstring); NaN where no view votes. Numpy, view by view: the reference of ``consistency``."""
+    (module docstring; ``occlusion``: with the views' occlusion test where they know their depth); NaN where
+    no view votes. Numpy, view by view: the reference of ``consistency``."""
     n = len(ids)
     seen = [in_sorted(ids, vm.visible) for vm in views]  # occlusion: who each view shows
     shown = np.any(seen, axis=0) if seen else np.zeros(n, bool)
@@ -130,8 +141,13 @@ def consistency_reference(ids: np.ndarray, points: np.ndarray, views: list[ViewM
         i, j, ok = project_pixels(points, vm.camera)
         ok &= vis | ~shown  # a Gaussian some view shows votes only where it is shown
         hit = ok & vm.grown[j, i]
+        miss = ok & ~hit
+        if occlusion and vm.depth is not None:  # what the view shows there lies in front of one it does not
+            cam = vm.camera
+            z = np.asarray(points, np.float64) @ np.asarray(cam.R, np.float64)[2] + float(np.ravel(cam.t)[2])
+            miss &= ~(~vis & (vm.depth[j, i].astype(np.float64) < z * (1.0 - vm.margin)))
         vin += hit
-        vout += (ok & ~hit) * vm.against
+        vout += miss * vm.against
     with np.errstate(invalid="ignore", divide="ignore"):
         return vin / (vin + vout)
 
@@ -163,11 +179,27 @@ def _seen(ids, visible):  # [n] ids sorted ascending -> bool [n]: which are in `
     return out
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _half(b):  # the float value of IEEE 754 half-precision bits b (uint16): numba has no float16
+    e = (b >> 10) & 0x1F
+    m = b & 0x3FF
+    if e == 0:
+        v = m * 5.9604644775390625e-08  # 2^-24: subnormal
+    elif e == 31:
+        v = np.inf if m == 0 else np.nan
+    else:
+        v = (1.0 + m / 1024.0) * 2.0 ** (int(e) - 15)
+    return -v if (b >> 15) & 1 else v
+
+
 @nb.njit(parallel=True, cache=True, nogil=True)
-def _vote(pts, ok, g, rot, trans, fx, fy, ppx, ppy, against, z_near, vin, vout):
+def _vote(pts, ok, vis, g, depth, keep, rot, trans, fx, fy, ppx, ppy, against, z_near, vin, vout):
     # one view's in / out votes on the points allowed to vote (``ok``), added to vin / vout; g: [H, W] of
-    # the camera (consistency checks it)
+    # the camera (consistency checks it); depth: [H, W] uint16, the half-precision bits of each pixel's
+    # winner depth, or [0, 0] for no occlusion test: an out vote on a point the view does not show (not
+    # vis) is dropped where the winner's depth < z * keep (keep = 1 - margin)
     h, w = g.shape
+    occl = depth.shape[0] > 0
     for i in nb.prange(pts.shape[0]):
         if not ok[i]:
             continue
@@ -183,13 +215,17 @@ def _vote(pts, ok, g, rot, trans, fx, fy, ppx, ppy, against, z_near, vin, vout):
             continue
         if g[int(r), int(u)]:
             vin[i] += 1.0
-        else:
+        elif not (occl and not vis[i] and _half(depth[int(r), int(u)]) < cz * keep):
             vout[i] += against
 
 
-def consistency(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> np.ndarray:
+_NO_DEPTH = np.zeros((0, 0), np.uint16)
+
+
+def consistency(ids: np.ndarray, points: np.ndarray, views: list[ViewMask], *, occlusion: bool = False) -> np.ndarray:
     """[n] float64 score s(x) of the Gaussians ``ids`` at centres ``points`` [n, 3] over the voting ``views``
-    (module docstring); NaN where no view votes. Numba kernels view by view, parallel over the points (the
+    (module docstring; ``occlusion``: with the views' occlusion test where they know their depth); NaN where
+    no view votes. Numba kernels view by view, parallel over the points (the
     same sums in the same order as ``consistency_reference``, which they are tested against). Cost
     O(views (n + visible))."""
     n = len(ids)
@@ -200,7 +236,7 @@ def consistency(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> n
     if n > 1 and not bool(np.all(ids[1:] >= ids[:-1])):  # the merge needs sorted ids: score them in order
         order = np.argsort(ids, kind="stable")
         out = np.empty(n)
-        out[order] = consistency(ids[order], pts[order], views)
+        out[order] = consistency(ids[order], pts[order], views, occlusion=occlusion)
         return out
     seen = [_seen(ids, np.ascontiguousarray(vm.visible, np.int64)) for vm in views]  # occlusion
     shown = np.logical_or.reduce(seen)
@@ -209,14 +245,19 @@ def consistency(ids: np.ndarray, points: np.ndarray, views: list[ViewMask]) -> n
         cam = vm.camera
         if vm.grown.shape != (cam.height, cam.width):
             raise ValueError(f"view {cam.name}: mask {vm.grown.shape} is not the camera's {(cam.height, cam.width)}")
-        _vote(pts, vis | ~shown, np.ascontiguousarray(vm.grown, np.bool_), np.asarray(cam.R, np.float64),
-              np.asarray(cam.t, np.float64).reshape(3), float(cam.fx), float(cam.fy), float(cam.ppx),
-              float(cam.ppy), float(vm.against), float(Z_NEAR), vin, vout)
+        use = occlusion and vm.depth is not None
+        if use and vm.depth.shape != vm.grown.shape:
+            raise ValueError(f"view {cam.name}: depth {vm.depth.shape} is not the camera's {(cam.height, cam.width)}")
+        depth = _NO_DEPTH if not use else np.ascontiguousarray(vm.depth, np.float16).view(np.uint16)
+        _vote(pts, vis | ~shown, vis, np.ascontiguousarray(vm.grown, np.bool_), depth, 1.0 - float(vm.margin),
+              np.asarray(cam.R, np.float64), np.asarray(cam.t, np.float64).reshape(3), float(cam.fx),
+              float(cam.fy), float(cam.ppx), float(cam.ppy), float(vm.against), float(Z_NEAR), vin, vout)
     with np.errstate(invalid="ignore", divide="ignore"):
         return vin / (vin + vout)
 
 
-def consistent(ids: np.ndarray, points: np.ndarray, views: list[ViewMask], threshold: float) -> np.ndarray:
+def consistent(ids: np.ndarray, points: np.ndarray, views: list[ViewMask], threshold: float, *,
+               occlusion: bool = False) -> np.ndarray:
     """bool [n]: Gaussians whose score reaches ``threshold`` (one no view votes on passes: no evidence)."""
-    s = consistency(ids, points, views)
+    s = consistency(ids, points, views, occlusion=occlusion)
     return np.isnan(s) | (s >= threshold)

@@ -106,20 +106,22 @@ class Evidence:
         return up_from_cameras(cams) if cams else None
 
     def consistent(self, positions, ids: np.ndarray, core: np.ndarray, threshold: float,
-                   views: list | None = None) -> np.ndarray:
+                   views: list | None = None, *, occlusion: bool = False) -> np.ndarray:
         """The ``ids`` whose centres project into enough of the masks of the views that show the instance
-        ``core`` (all of them when off). ``views``: ``showing(core)`` when the caller has it."""
+        ``core`` (all of them when off). ``views``: ``showing(core)`` when the caller has it. ``occlusion``:
+        the views' occlusion test (consistency.py) on."""
         if threshold <= 0 or len(ids) == 0:
             return ids
         views = self.showing(core) if views is None else views
-        return ids[consistent(ids, positions.take(ids), views, threshold)]
+        return ids[consistent(ids, positions.take(ids), views, threshold, occlusion=occlusion)]
 
 
-def lift(cands: list[ViewCandidates], purity: float, stages: dict) -> Evidence:
+def lift(cands: list[ViewCandidates], purity: float, stages: dict, occlusion: float | None = None) -> Evidence:
     """Algorithm 1 over the views, then the purity filter: drop Gaussians winning less than ``purity`` of
-    their pixels inside the masks (``stages``: ids after lifting and after purity)."""
+    their pixels inside the masks (``stages``: ids after lifting and after purity). ``occlusion``: the
+    masks' occlusion test for the consistency stage (ViewCandidates.view_mask), None for none."""
     views = [c for c in cands if c.has_mask]
-    per_view = thread_map(lambda c: (c.votes(), c.view_mask()), views)  # each view on its own
+    per_view = thread_map(lambda c: (c.votes(), c.view_mask(occlusion)), views)  # each view on its own
     with_mask = [v for v, _ in per_view]
     votes = merge_votes(with_mask)
     lifted = [vv.ids[vv.inside > 0] for vv in with_mask]
@@ -235,7 +237,8 @@ def _complete_one(positions, c: np.ndarray, views: list | None, ev: Evidence, cf
     full = complete_instance(positions, c, ev.votes, resolution=cfg.completion_resolution,
                              dilate=cfg.completion_dilate, hull=hull, support_up=up, support=support)
     added = full[~in_sorted(full, c)]  # = np.setdiff1d(full, c): both sorted, unique
-    return union_sorted([c, ev.consistent(positions, added, c, cfg.consistency, views)])
+    occlusion = cfg.occlusion_votes == "all" or (cfg.occlusion_votes == "few-views" and hull == "box")
+    return union_sorted([c, ev.consistent(positions, added, c, cfg.consistency, views, occlusion=occlusion)])
 
 
 _INSTANCE_STAGES = ("cluster", "consistency", "completion")
@@ -343,7 +346,7 @@ def reduce_query(positions, text: str, cands: list[ViewCandidates], cfg: QueryCo
     t.setdefault("segment", 0.0)
     stages: dict[str, np.ndarray] = {}
     with _timed(t, "lift"):
-        ev = lift(cands, cfg.purity, stages)
+        ev = lift(cands, cfg.purity, stages, cfg.occlusion_margin if cfg.occlusion_votes != "off" else None)
     with _timed(t, "fusion"):
         stages["fusion"] = fused = fuse(positions, ev.lifted, cfg, multi)
     if multi and category == "chains":

@@ -50,6 +50,9 @@ def _or_empty(a: np.ndarray | None) -> np.ndarray:
     return np.zeros(0, np.int64) if a is None else a
 
 
+DEPTH_RULE = 2  # how ViewTotals.depth is made (candidates.winner_depth): a depth kept by another rule is made again
+
+
 def _npz_bytes(**arrays) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
@@ -113,10 +116,14 @@ class RunCache:
 
     def totals(self, cam: Camera) -> ViewTotals | None:
         z = _load_npz(self._totals_path(cam))
-        return None if z is None else ViewTotals(z["ids"], z["total"])
+        if z is None:
+            return None
+        same_rule = "depth" in z and int(z.get("depth_rule", -1)) == DEPTH_RULE
+        return ViewTotals(z["ids"], z["total"], z["depth"] if same_rule else None)
 
     def put_totals(self, cam: Camera, t: ViewTotals) -> None:
-        atomic_write_bytes(self._totals_path(cam), _npz_bytes(ids=t.ids, total=t.total))
+        extra = {} if t.depth is None else {"depth": t.depth, "depth_rule": np.int64(DEPTH_RULE)}
+        atomic_write_bytes(self._totals_path(cam), _npz_bytes(ids=t.ids, total=t.total, **extra))
 
     def candidates(self, seg_key: str, text: str, index: int, cam: Camera, totals: ViewTotals) -> ViewCandidates | None:
         z = _load_npz(self._cand_path(seg_key, text, cam))

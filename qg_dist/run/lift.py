@@ -27,12 +27,14 @@ THREADED_LIFT_PIXELS = 1 << 18  # mask pixels of one query over a view batch fro
 
 
 class Lifter:
-    """``band``: the masks' boundary band in pixels (-1: ``auto_band`` of each view's size)."""
+    """``band``: the masks' boundary band in pixels (-1: ``auto_band`` of each view's size). ``positions``:
+    the scene's centres, for each view's winner depth (ViewTotals.depth; None: no depth)."""
 
-    def __init__(self, segmenter, run_cache: RunCache | None, seg_key: str, *, band: int = -1):
+    def __init__(self, segmenter, run_cache: RunCache | None, seg_key: str, *, band: int = -1, positions=None):
         self.segmenter = segmenter
         self.run_cache = run_cache
         self.band = int(band)
+        self.positions = positions
         self.seg_key = f"{seg_key}:band{self.band}"  # the band is part of what a candidate holds
         self.totals: dict[int, ViewTotals] = {}  # camera index -> ViewTotals
 
@@ -45,6 +47,8 @@ class Lifter:
                 todo.append(i)
                 continue
             totals = self.totals.get(i) or rc.totals(cam)
+            if totals is not None and totals.depth is None and self.positions is not None:
+                totals = None  # kept by an earlier version without the depth: made again from the view
             got = None if totals is None else [rc.candidates(self.seg_key, q, i, cam, totals) for q in texts]
             if got is None or any(g is None for g in got):
                 todo.append(i)
@@ -56,7 +60,7 @@ class Lifter:
 
     def _totals(self, v: RenderedView) -> ViewTotals:
         if v.index not in self.totals:
-            self.totals[v.index] = ViewTotals.of_view(v)
+            self.totals[v.index] = ViewTotals.of_view(v, self.positions)
             if self.run_cache is not None:
                 self.run_cache.put_totals(v.camera, self.totals[v.index])
         return self.totals[v.index]

@@ -56,8 +56,9 @@ class ResidentLifter(Lifter):
     """``Lifter`` for a resident session: SegViews kept per view, candidates made by ``candidates_of_mask``
     and kept in memory (see the module docstring)."""
 
-    def __init__(self, segmenter, run_cache, seg_key: str, *, band: int = -1, keep_bytes: int = KEEP_CANDIDATES):
-        super().__init__(segmenter, run_cache, seg_key, band=band)
+    def __init__(self, segmenter, run_cache, seg_key: str, *, band: int = -1, positions=None,
+                 keep_bytes: int = KEEP_CANDIDATES):
+        super().__init__(segmenter, run_cache, seg_key, band=band, positions=positions)
         self._segviews: dict[int, LazySegView] = {}
         self._cands = LRU(keep_bytes, size=_cand_bytes)
 

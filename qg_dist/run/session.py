@@ -65,12 +65,19 @@ class QuerySession:
         self.resident = resident
         if resident:  # every view stays; candidates in memory, made in O(mask)
             self.views = ViewStore(cams, run_cache, keep_bytes=1 << 62)
-            self.lifter = ResidentLifter(segmenter, run_cache, seg_key, band=cfg.query.boundary_band)
+            self.lifter = ResidentLifter(segmenter, run_cache, seg_key, band=cfg.query.boundary_band,
+                                         positions=self._depth_positions())
         else:
             self.views = ViewStore(cams, run_cache)
-            self.lifter = Lifter(segmenter, run_cache, seg_key, band=cfg.query.boundary_band)
+            self.lifter = Lifter(segmenter, run_cache, seg_key, band=cfg.query.boundary_band,
+                                 positions=self._depth_positions())
         self.render_seconds = 0.0
         self._executor = executor
+
+    def _depth_positions(self):
+        """The centres each view's winner depth is taken from, when the consistency stage's occlusion test
+        asks for it (query.occlusion_votes), else None."""
+        return self.source.positions if self.cfg.query.occlusion_votes != "off" else None
 
     # -- lifecycle ---------------------------------------------------------------------------------------
 
@@ -195,7 +202,7 @@ class QuerySession:
     def view_totals(self, v: RenderedView) -> ViewTotals:
         """What view ``v`` shows whatever the query (made once per view, kept)."""
         if v.index not in self.lifter.totals:
-            self.lifter.totals[v.index] = ViewTotals.of_view(v)
+            self.lifter.totals[v.index] = ViewTotals.of_view(v, self.lifter.positions)
         return self.lifter.totals[v.index]
 
     def masks_query(self, label: str, masks: dict, *, multi: bool = False,
