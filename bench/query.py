@@ -29,7 +29,7 @@ from qg_dist.config import QueryConfig  # noqa: E402
 from qg_dist.evaluate.metrics import iou_2d  # noqa: E402
 from qg_dist.config import Config  # noqa: E402
 from qg_dist.executors.local import LocalExecutor  # noqa: E402
-from qg_dist.query.candidates import ViewCandidates  # noqa: E402
+from qg_dist.query.candidates import ViewCandidates, ViewTotals  # noqa: E402
 from qg_dist.query.lift import auto_band  # noqa: E402
 from qg_dist.query.pipeline import reduce_query  # noqa: E402
 from qg_dist.query.views import is_held_out, query_view_indices  # noqa: E402
@@ -77,6 +77,8 @@ def quality(args) -> None:
           f"--queries {args.queries}`. Render of the query views (label channels in the same pass) {t_render:.1f} s.\n")
     print("Queries: " + ", ".join(f'"{q}"' for q in queries) + "\n")
 
+    totals = {v.index: ViewTotals.of_view(v, source.positions) for v in views}  # with the winner depth, as a run
+
     def band_of(cfg, v):  # the boundary band the query run gives this view (query.boundary_band, -1: auto)
         return auto_band(v.camera.width, v.camera.height) if cfg.boundary_band < 0 else cfg.boundary_band
 
@@ -86,7 +88,8 @@ def quality(args) -> None:
         out = {}
         t = time.perf_counter()
         for q in queries:
-            cands = [ViewCandidates.of_view(v, r.mask, band=band_of(cfg, v)) for v, r in zip(views, seg.segment(sviews, q))]
+            cands = [ViewCandidates.of_view(v, r.mask, totals[v.index], band=band_of(cfg, v))
+                     for v, r in zip(views, seg.segment(sviews, q))]
             out[q] = reduce_query(source.positions, q, cands, cfg)
         return out, (time.perf_counter() - t) / len(queries)
 

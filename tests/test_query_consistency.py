@@ -183,3 +183,52 @@ def test_a_view_casts_no_out_vote_where_what_it_shows_lies_in_front_of_a_gaussia
     assert np.array_equal(consistency(ids, both, [c.view_mask()], occlusion=True), blind, equal_nan=True)
     assert blind.tolist() == [0.0, 0.0]  # without the depth: both voted out
     assert np.isnan(aware[0]) and aware[1] == 0.0  # behind the wall: no evidence; in front of the ground: out
+
+
+def test_a_query_seen_from_one_view_gets_the_walls_that_view_hides_behind_another_wall():
+    """The whole reducer (qg_dist/query/pipeline.py), one view: a building's facade whose lower half stands
+    behind a wall across the street. Its box and support column take the hidden half; without the occlusion
+    test the one view votes it out (it projects onto the wall, outside the building's mask); with it on
+    (the default, few-views: one view shows the instance) it stays, and the ground under it stays out."""
+    import dataclasses
+
+    from qg_dist.config import QueryConfig
+    from qg_dist.query.candidates import ViewCandidates, ViewTotals
+    from qg_dist.query.pipeline import reduce_query
+    from qg_dist.query.positions import ArrayPositions
+    from qg_dist.query.views import RenderedView
+
+    def grid(xs, ys, zs):
+        return np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), -1).reshape(-1, 3)
+
+    H, W = 72, 96
+    cam = Camera.look_at("v", (0, -8, 1), (0, 0, 1), width=W, height=H, fov_x_deg=60)
+    wall = grid(np.linspace(-3, 3, 61), [-2.0], np.linspace(0, 1.0, 11))  # across the street, 1 m high
+    top = grid(np.linspace(-1, 1, 21), [0.0], np.linspace(1.1, 2.0, 10))  # the facade above the wall
+    low = grid(np.linspace(-1, 1, 21), [0.0], np.linspace(0.1, 1.0, 10))  # the facade behind the wall
+    ground = grid(np.linspace(-1, 1, 41), [0.0], [0.0])
+    pts = np.concatenate([wall, top, low, ground])
+    building = np.arange(len(wall), len(wall) + len(top) + len(low))
+    hidden = building[len(top):]
+    i, j, ok = project_pixels(pts, cam)
+    z = pts @ cam.R[2] + cam.t[2]
+    max_id = np.full((H, W), -1, np.int64)
+    best = np.full((H, W), np.inf)
+    for k in np.argsort(-z):  # far to near, each centre a 3x3 splat: the nearest wins a pixel
+        if ok[k]:
+            r0, r1, c0, c1 = max(j[k] - 1, 0), min(j[k] + 2, H), max(i[k] - 1, 0), min(i[k] + 2, W)
+            nearer = best[r0:r1, c0:c1] > z[k]
+            max_id[r0:r1, c0:c1][nearer] = k
+            best[r0:r1, c0:c1][nearer] = z[k]
+    assert not np.isin(max_id, hidden).any()  # the view shows none of the lower half
+    view = RenderedView(0, cam, np.zeros((H, W, 3), np.float32), max_id, np.ones((H, W), np.float32))
+    positions = ArrayPositions(pts.astype(np.float32))
+    cands = [ViewCandidates.of_view(view, np.isin(max_id, building), ViewTotals.of_view(view, positions), band=1)]
+
+    def found(mode):
+        res = reduce_query(positions, "building", cands, dataclasses.replace(QueryConfig(), occlusion_votes=mode))
+        return res.instances[0].ids
+
+    off, on = found("off"), found(QueryConfig().occlusion_votes)
+    assert np.isin(off, building).all() and not np.isin(hidden, off).any()
+    np.testing.assert_array_equal(on, building)  # the whole facade, no wall, no ground

@@ -83,19 +83,23 @@ def test_totals_kept_without_the_winner_depth_are_made_again_and_give_the_same_i
     assert main(job + ["--out", str(out)]) == 0
     totals = sorted((out / ".qg-cache").rglob("*.totals.npz"))
     assert len(totals) == 8
-    for f in totals:  # as an earlier version kept them: no depth
+    first = {}
+    for k, f in enumerate(totals):  # as an earlier version kept them: no depth, or one made by another rule
         with np.load(f) as z:
             assert z["depth"].dtype == np.float16 and z["depth"].ndim == 2
-            ids, total = z["ids"], z["total"]
+            ids, total, first[f] = z["ids"], z["total"], z["depth"]
         buf = io.BytesIO()
-        np.savez(buf, ids=ids, total=total)
+        np.savez(buf, ids=ids, total=total, **({"depth": np.zeros_like(first[f]), "depth_rule": np.int64(1)}
+                                              if k % 2 else {}))
         f.write_bytes(buf.getvalue())
     assert main(job + ["--out", str(out)]) == 0
     st = _cache_stats(out)
-    assert st["views_rendered"] == 0 and st["views_loaded"] == 8  # the views are read to make the depth again
+    # the views are read to make the depth again; the candidates stay (nothing is segmented again)
+    assert st["views_rendered"] == 0 and st["views_loaded"] == 8
+    assert st["candidates_computed"] == 0 and st["candidates_loaded"] == 16
     for f in totals:
         with np.load(f) as z:
-            assert "depth" in z.files
+            np.testing.assert_array_equal(z["depth"], first[f])  # made again, the same
     assert main(job + ["--out", str(tmp_path / "plain"), "--no-cache"]) == 0
     for a, b in zip(_ids(out), _ids(tmp_path / "plain")):
         np.testing.assert_array_equal(a, b)

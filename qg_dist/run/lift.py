@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from qg_dist.cameras.model import Camera
-from qg_dist.query.candidates import ViewCandidates, ViewTotals
+from qg_dist.query.candidates import ViewCandidates, ViewTotals, winner_depth
 from qg_dist.query.lift import auto_band
 from qg_dist.query.views import RenderedView
 from qg_dist.run.cache import RunCache
@@ -46,9 +46,7 @@ class Lifter:
             if rc is None or not all(rc.has_candidates(self.seg_key, q, cam) for q in texts):
                 todo.append(i)
                 continue
-            totals = self.totals.get(i) or rc.totals(cam)
-            if totals is not None and totals.depth is None and self.positions is not None:
-                totals = None  # kept by an earlier version without the depth: made again from the view
+            totals = self.totals.get(i) or rc.totals(cam)  # without its depth (an earlier version): see with_depth
             got = None if totals is None else [rc.candidates(self.seg_key, q, i, cam, totals) for q in texts]
             if got is None or any(g is None for g in got):
                 todo.append(i)
@@ -64,6 +62,17 @@ class Lifter:
             if self.run_cache is not None:
                 self.run_cache.put_totals(v.camera, self.totals[v.index])
         return self.totals[v.index]
+
+    def with_depth(self, v: RenderedView) -> ViewTotals:
+        """View ``v``'s totals with their winner depth: made now (and kept in the run cache) when the totals
+        came from an entry without it (a version before the depth was kept). Its candidates stay as they were:
+        the depth needs only the view, not the masks."""
+        t = self.totals[v.index]
+        if t.depth is None and self.positions is not None:
+            t.depth = winner_depth(v, self.positions)  # in place: the candidates hold this object
+            if self.run_cache is not None:
+                self.run_cache.put_totals(v.camera, t)
+        return t
 
     def segviews(self, views: list[RenderedView]) -> list[SegView]:
         """What the segmenter sees of ``views``: the image as the run cache keeps it (8-bit), so a fresh

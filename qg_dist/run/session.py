@@ -75,9 +75,10 @@ class QuerySession:
         self._executor = executor
 
     def _depth_positions(self):
-        """The centres each view's winner depth is taken from, when the consistency stage's occlusion test
-        asks for it (query.occlusion_votes), else None."""
-        return self.source.positions if self.cfg.query.occlusion_votes != "off" else None
+        """The centres each view's winner depth is taken from (ViewTotals.depth: the consistency stage's
+        occlusion test). Made whatever query.occlusion_votes says (~25 ms a 960x540 view), so sessions of
+        either setting share a run cache, and a session whose config changes between queries has them."""
+        return self.source.positions
 
     # -- lifecycle ---------------------------------------------------------------------------------------
 
@@ -197,13 +198,19 @@ class QuerySession:
         return next(self.executor.reduce([text], cands, self._totals(), self.cfg.query, multi=multi, timings=secs))[1]
 
     def _totals(self) -> dict:
-        return {i: self.lifter.totals[i] for i in self.view_indices()}
+        """Every query view's totals, with their winner depth (made now for totals a cache entry of an
+        earlier version kept without it: the view is read, nothing is segmented again)."""
+        out = {}
+        for i in self.view_indices():
+            t = self.lifter.totals[i]
+            out[i] = t if t.depth is not None else self.lifter.with_depth(self.view(i))
+        return out
 
     def view_totals(self, v: RenderedView) -> ViewTotals:
         """What view ``v`` shows whatever the query (made once per view, kept)."""
         if v.index not in self.lifter.totals:
             self.lifter.totals[v.index] = ViewTotals.of_view(v, self.lifter.positions)
-        return self.lifter.totals[v.index]
+        return self.lifter.with_depth(v)
 
     def masks_query(self, label: str, masks: dict, *, multi: bool = False,
                     timings: dict | None = None) -> QueryResult:
