@@ -109,6 +109,7 @@ class QueryConfig:
                               choices=("voxel", "convex", "box", "auto"))
     completion_few_views: int = _f(4, "completion_hull auto: an instance shown by at most this many views gets the box", ge=0)
     completion_support: bool = _f(True, "completion_hull box: also the column under the instance down to the ground it rests on (an object seen from above lifts its top only)")
+    completion_ground_cut: bool = _f(True, "completion_support: the box keeps nothing at or under the ground the column ends on (a box around a facade seen down to its foot takes in the street and the ground inside the walls)")
     completion_under: bool = _f(True, "completion_hull convex or voxel: also what no view showed under the instance's own surface and above its lowest point (a canopy's underside: views from the side and above never show it)")
     completion_resolution: int = _f(96, "voxels along the instance's longest side for the completion hull", ge=2, le=1024)
     completion_dilate: int = _f(1, "voxels the hull is grown by (thin parts, second surface layers)", ge=0)

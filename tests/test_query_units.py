@@ -289,3 +289,36 @@ def test_support_completion_takes_the_column_under_a_roof_down_to_the_ground():
     got_y = support_members(roof[:, swap], cand[:, swap], np.array([0.0, 1.0, 0.0]), margin=0.15)
     assert np.array_equal(got, got_y)
     assert not support_members(roof, bird, np.array([0.0, 0.0, 1.0])).any()  # nothing under it
+
+
+def test_the_box_of_a_facade_seen_down_to_its_foot_keeps_no_ground_with_the_ground_cut():
+    """A box building on a ground plane, seen from one side and above: the roof and the front wall down to
+    0.15 m are lifted. The box around them (completion's few-view hull) reaches the ground layer; with the
+    ground cut it keeps the building (the back walls from the column) and none of the ground, inside the
+    walls or in front of them. Without it, the ground in the box comes too."""
+    from qg_dist.query.complete import complete_instance, support_column
+    from qg_dist.query.lift import Votes
+
+    rng = np.random.default_rng(3)
+    ground = np.column_stack([rng.uniform(-20, 20, 60000), rng.uniform(-20, 20, 60000), rng.normal(0, 0.02, 60000)])
+    t = rng.uniform(0, 1, (4, 2000))
+    h = rng.uniform(0.1, 6.0, (4, 2000))
+    walls = np.concatenate([np.column_stack([-4 + 8 * t[0], np.full(2000, -3.0), h[0]]),
+                            np.column_stack([-4 + 8 * t[1], np.full(2000, 3.0), h[1]]),
+                            np.column_stack([np.full(2000, -4.0), -3 + 6 * t[2], h[2]]),
+                            np.column_stack([np.full(2000, 4.0), -3 + 6 * t[3], h[3]])])
+    roof = np.column_stack([rng.uniform(-4, 4, 3000), rng.uniform(-3, 3, 3000), np.full(3000, 6.1)])
+    pts = np.concatenate([ground, walls, roof]).astype(np.float32)
+    n_g, n_w = len(ground), len(walls)
+    building = np.arange(n_g, len(pts))
+    front = n_g + np.flatnonzero(walls[:2000, 2] > 0.15)  # the front wall (y = -3) above 0.15 m
+    core = np.sort(np.concatenate([front, np.arange(n_g + n_w, len(pts))]))
+    no_votes = Votes(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    up = np.array([0.0, 0.0, 1.0])
+    _, ground_h = support_column(pts[core].astype(np.float64), pts[:n_g].astype(np.float64), up, margin=0.15)
+    assert ground_h is not None and 0.0 < ground_h < 0.15  # the top of the ground layer's densest bin
+    cut = complete_instance(pts, core, no_votes, hull="box", support_up=up, ground_cut=True)
+    kept = complete_instance(pts, core, no_votes, hull="box", support_up=up, ground_cut=False)
+    assert np.isin(building, cut).mean() > 0.95  # the walls the view did not show came from the box and column
+    assert np.isin(cut, np.arange(n_g)).sum() < 0.005 * len(cut)  # next to no ground
+    assert np.isin(kept, np.arange(n_g)).sum() > 0.05 * len(kept)  # without the cut: the ground in the box

@@ -137,18 +137,25 @@ def box_members(core_pos: np.ndarray, cand_pos: np.ndarray, *, margin: float = 0
 
 def support_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *, margin: float = 0.0,
                     bins: int = 64) -> np.ndarray:
+    """``support_column(...)[0]``."""
+    return support_column(core_pos, cand_pos, up, margin=margin, bins=bins)[0]
+
+
+def support_column(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *, margin: float = 0.0,
+                   bins: int = 64) -> tuple[np.ndarray, float | None]:
     """bool [m]: which of cand_pos lie in the column under core_pos down to what it rests on. An object
     seen from above (a roof, a canopy, a car's top) lifts its top only; things rest on the ground, so its
     unseen part is the column under its top. The column: the core's footprint on the plane normal to
     ``up`` (the box on the footprint's principal axes, grown by ``margin``), below the core's lowest centre. The ground: the
     densest of ``bins`` height bins of the candidates in the column (a ground layer spans the whole
     footprint; walls, a trunk or legs spread over heights); the column ends one bin above it. Nothing when
-    the column holds fewer than 2 bins' worth of candidates (the object floats, or nothing is under it)."""
+    the column holds fewer than 2 bins' worth of candidates (the object floats, or nothing is under it).
+    Returns (the members, the height along ``up`` where the column ends, None where no ground was found)."""
     up = np.asarray(up, np.float64)
     up = up / max(float(np.linalg.norm(up)), 1e-12)
     out = np.zeros(len(cand_pos), bool)
     if len(core_pos) < 3 or len(cand_pos) == 0:
-        return out
+        return out, None
     h = core_pos @ up
     flat = core_pos - np.outer(h, up)
     centre = col_mean(flat)
@@ -161,11 +168,11 @@ def support_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, 
     b = (cand_pos - np.outer(ch, up) - centre) @ axes.T
     col = rows_all((b >= lo) & (b <= hi)) & (ch < h.min())
     if col.sum() < 2 * bins:
-        return out
+        return out, None
     counts, edges = np.histogram(ch[col], bins=bins)
     ground = edges[int(np.argmax(counts)) + 1]
     out[col] = ch[col] > ground
-    return out
+    return out, float(ground)
 
 
 def under_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *, cells: int = 32) -> np.ndarray:
@@ -212,11 +219,15 @@ def contradicted(ids: np.ndarray, votes: Votes) -> np.ndarray:
 
 def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resolution: int = 96,
                       dilate: int = 1, hull: str = "voxel", support_up: np.ndarray | None = None,
-                      support: str = "column") -> np.ndarray:
+                      support: str = "column", ground_cut: bool = False) -> np.ndarray:
     """Sorted ids: core_ids plus the uncontradicted Gaussians inside their hull, and with ``support_up`` (a
     world up) those of the column under the core down to its ground (``support="column"``:
     ``support_members``; the column is searched to 3 times the core's extent below it) or those no view
     showed under the core's own surface (``support="under"``: ``under_members``, within the core's box).
+    ``ground_cut`` (with the column): nor what of the hull or the column lies under the ground the column
+    ends on plus the hull's margin (the ground layer's own thickness at the object's scale: a box around a
+    facade seen down to its foot takes in the street and the ground inside the walls, and a column ending
+    one bin above the densest keeps the layer's upper half).
     positions: the scene's [N, 3] array or a positions source (a store reads only the tiles whose bounds
     meet the box)."""
     if support not in ("column", "under"):
@@ -248,6 +259,11 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
         depth = 3.0 * float(np.linalg.norm(hi - lo)) + margin
         below_lo, below_hi = np.minimum(lo, lo - depth * up), np.maximum(hi, hi - depth * up)
         col, col_pos = positions.in_box_positions(below_lo - margin, below_hi + margin)
-        add = union_sorted([add, col[support_members(core_pos, col_pos.astype(np.float64), up, margin=margin)]])
+        col_pos = col_pos.astype(np.float64)
+        under, ground = support_column(core_pos, col_pos, up, margin=margin)
+        if ground_cut and ground is not None:  # the ground layer, to the hull's own margin above its densest bin
+            add = cand[inside & (cand_pos @ up > ground + margin)]
+            under &= col_pos @ up > ground + margin
+        add = union_sorted([add, col[under]])
     add = add[~contradicted(add, votes)]
     return union_sorted([core_ids, add])
