@@ -262,14 +262,11 @@ def test_completion_under_adds_only_what_no_view_showed():
     assert not np.isin(bowl_ids[pos[bowl_ids, 2] < 2.95], got).any()  # below the whole core: not under it
 
 
-def test_support_completion_takes_the_column_under_a_roof_down_to_the_ground():
-    """A box building (walls 0..6 m) on a ground plane, seen from above: only its roof is lifted. The
-    column under the roof down to the ground layer is its walls; the ground, the neighbour beside it and
-    anything above the roof stay out; a roof with nothing under it gets nothing."""
-    from qg_dist.query.complete import support_members
-
-    rng = np.random.default_rng(2)
-    ground = np.column_stack([rng.uniform(-20, 20, 40000), rng.uniform(-20, 20, 40000), rng.normal(0, 0.02, 40000)])
+def _box_building(rng, n_ground: int):
+    """(ground [n_ground, 3] over 40 x 40 m with 0.02 m of noise, four walls 0.1..6 m of an 8 x 6 m box
+    building, its roof at 6.1 m)."""
+    ground = np.column_stack([rng.uniform(-20, 20, n_ground), rng.uniform(-20, 20, n_ground),
+                              rng.normal(0, 0.02, n_ground)])
     t = rng.uniform(0, 1, (4, 2000))
     h = rng.uniform(0.1, 6.0, (4, 2000))
     walls = np.concatenate([np.column_stack([-4 + 8 * t[0], np.full(2000, -3.0), h[0]]),
@@ -277,6 +274,17 @@ def test_support_completion_takes_the_column_under_a_roof_down_to_the_ground():
                             np.column_stack([np.full(2000, -4.0), -3 + 6 * t[2], h[2]]),
                             np.column_stack([np.full(2000, 4.0), -3 + 6 * t[3], h[3]])])
     roof = np.column_stack([rng.uniform(-4, 4, 3000), rng.uniform(-3, 3, 3000), np.full(3000, 6.1)])
+    return ground, walls, roof
+
+
+def test_support_completion_takes_the_column_under_a_roof_down_to_the_ground():
+    """A box building (walls 0..6 m) on a ground plane, seen from above: only its roof is lifted. The
+    column under the roof down to the ground layer is its walls; the ground, the neighbour beside it and
+    anything above the roof stay out; a roof with nothing under it gets nothing."""
+    from qg_dist.query.complete import support_members
+
+    rng = np.random.default_rng(2)
+    ground, walls, roof = _box_building(rng, 40000)
     neighbour = np.column_stack([rng.uniform(6, 9, 500), rng.uniform(-3, 3, 500), rng.uniform(0.1, 5, 500)])
     bird = np.array([[0.0, 0.0, 9.0]])
     cand = np.concatenate([ground, walls, neighbour, bird])
@@ -300,14 +308,7 @@ def test_the_box_of_a_facade_seen_down_to_its_foot_keeps_no_ground_with_the_grou
     from qg_dist.query.lift import Votes
 
     rng = np.random.default_rng(3)
-    ground = np.column_stack([rng.uniform(-20, 20, 60000), rng.uniform(-20, 20, 60000), rng.normal(0, 0.02, 60000)])
-    t = rng.uniform(0, 1, (4, 2000))
-    h = rng.uniform(0.1, 6.0, (4, 2000))
-    walls = np.concatenate([np.column_stack([-4 + 8 * t[0], np.full(2000, -3.0), h[0]]),
-                            np.column_stack([-4 + 8 * t[1], np.full(2000, 3.0), h[1]]),
-                            np.column_stack([np.full(2000, -4.0), -3 + 6 * t[2], h[2]]),
-                            np.column_stack([np.full(2000, 4.0), -3 + 6 * t[3], h[3]])])
-    roof = np.column_stack([rng.uniform(-4, 4, 3000), rng.uniform(-3, 3, 3000), np.full(3000, 6.1)])
+    ground, walls, roof = _box_building(rng, 60000)
     pts = np.concatenate([ground, walls, roof]).astype(np.float32)
     n_g, n_w = len(ground), len(walls)
     building = np.arange(n_g, len(pts))
