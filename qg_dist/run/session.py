@@ -63,22 +63,18 @@ class QuerySession:
         self.run_cache = run_cache
         self.address = address
         self.resident = resident
+        # the lifter makes each view's winner depth from the centres (ViewTotals.depth, ~25 ms a 960x540 view)
+        # whatever query.occlusion_votes says: sessions of either setting share a run cache
         if resident:  # every view stays; candidates in memory, made in O(mask)
             self.views = ViewStore(cams, run_cache, keep_bytes=1 << 62)
             self.lifter = ResidentLifter(segmenter, run_cache, seg_key, band=cfg.query.boundary_band,
-                                         positions=self._depth_positions())
+                                         positions=source.positions)
         else:
             self.views = ViewStore(cams, run_cache)
             self.lifter = Lifter(segmenter, run_cache, seg_key, band=cfg.query.boundary_band,
-                                 positions=self._depth_positions())
+                                 positions=source.positions)
         self.render_seconds = 0.0
         self._executor = executor
-
-    def _depth_positions(self):
-        """The centres each view's winner depth is taken from (ViewTotals.depth: the consistency stage's
-        occlusion test). Made whatever query.occlusion_votes says (~25 ms a 960x540 view), so sessions of
-        either setting share a run cache, and a session whose config changes between queries has them."""
-        return self.source.positions
 
     # -- lifecycle ---------------------------------------------------------------------------------------
 
