@@ -110,6 +110,8 @@ class QueryConfig:
     completion_few_views: int = _f(4, "completion_hull auto: an instance shown by at most this many views gets the box", ge=0)
     completion_support: bool = _f(True, "completion_hull box: also the column under the instance down to the ground it rests on (an object seen from above lifts its top only)")
     completion_ground_cut: bool = _f(True, "completion_support: the box keeps nothing at or under the ground the column ends on (a box around a facade seen down to its foot takes in the street and the ground inside the walls)")
+    completion_column_doublings: int = _f(3, "completion_support: how many times the column may search twice as deep again below 3 core extents while it holds something all the way down (a street lamp's head stands 3.5 of its extents up, a tower's roof more; 0: 3 extents). A column searched deeper ends on the densest of its lowest height bins and keeps only what joins the instance through its own spacing (a van parked under a lamp's arm stands apart from the pole)", ge=0, le=8)
+    completion_column_widen: float = _f(0.5, "a column searched deeper: its footprint is also grown by this share of its narrower side (a lamp's pole stands half outside its head's footprint); what joins the instance decides", ge=0.0, le=4.0)
     completion_under: bool = _f(True, "completion_hull convex or voxel: also what no view showed under the instance's own surface and above its lowest point (a canopy's underside: views from the side and above never show it)")
     completion_resolution: int = _f(96, "voxels along the instance's longest side for the completion hull", ge=2, le=1024)
     completion_dilate: int = _f(1, "voxels the hull is grown by (thin parts, second surface layers)", ge=0)

@@ -323,3 +323,86 @@ def test_the_box_of_a_facade_seen_down_to_its_foot_keeps_no_ground_with_the_grou
     assert np.isin(building, cut).mean() > 0.95  # the walls the view did not show came from the box and column
     assert np.isin(cut, np.arange(n_g)).sum() < 0.005 * len(cut)  # next to no ground
     assert np.isin(kept, np.arange(n_g)).sum() > 0.05 * len(kept)  # without the cut: the ground in the box
+
+
+def _lamp_over_a_van(rng):
+    """A street lamp (a 1.8 m head 6.3-6.6 m up, its pole standing half outside the head's footprint at one
+    end), a van parked under the other end of the head, and the ground: (points, the lamp's, the van's, the
+    ground's index ranges, the seen top of the head)."""
+    ground = np.column_stack([rng.uniform(-3, 3, 20000), rng.uniform(-3, 3, 20000), rng.uniform(0, 0.05, 20000)])
+    a, z = rng.uniform(0, 2 * np.pi, 3000), rng.uniform(0.05, 6.3, 3000)
+    pole = np.column_stack([0.08 * np.cos(a), 0.9 + 0.08 * np.sin(a), z])
+    head = np.column_stack([rng.uniform(-0.15, 0.15, 4000), rng.uniform(-0.9, 0.9, 4000), rng.uniform(6.3, 6.6, 4000)])
+    u = rng.uniform(0, 1, (3, 4000))
+    van = np.column_stack([-1 + 2 * u[0], -1.5 + 2 * u[1], 0.3 + 1.7 * u[2]])
+    side = rng.integers(0, 3, 4000)  # points on the van's shell: snap one coordinate to a face
+    van[side == 0, 0] = np.where(rng.random((side == 0).sum()) < 0.5, -1.0, 1.0)
+    van[side == 1, 1] = np.where(rng.random((side == 1).sum()) < 0.5, -1.5, 0.5)
+    van[side == 2, 2] = 2.0
+    pts = np.concatenate([ground, pole, head, van])
+    n_g, n_p, n_h = len(ground), len(pole), len(head)
+    lamp = np.arange(n_g, n_g + n_p + n_h)
+    vans = np.arange(n_g + n_p + n_h, len(pts))
+    top = n_g + n_p + np.flatnonzero(head[:, 2] > 6.5)
+    return pts, lamp, vans, np.arange(n_g), top
+
+
+def test_the_column_is_searched_deeper_until_it_reaches_what_stands_on_the_ground():
+    """The head's extent (1.83 m) times 3 stops 0.9 m above the ground: the deep column goes on to it."""
+    from qg_dist.query.complete import deep_column
+    from qg_dist.query.positions import as_positions
+
+    pts, lamp, vans, ground, top = _lamp_over_a_van(np.random.default_rng(4))
+    up = np.array([0.0, 0.0, 1.0])
+    core = pts[top]
+    col0, pos0, _, _, k0 = deep_column(as_positions(pts), core, up, margin=0.04, doublings=0)
+    col3, pos3, _, top, k3 = deep_column(as_positions(pts), core, up, margin=0.04, doublings=3)
+    assert pos0[:, 2].min() > 0.5 and not np.isin(ground, col0).any() and k0 == 0
+    assert pos3[:, 2].min() < 0.05 and np.isin(ground, col3).any() and k3 == 1
+    assert top < 2.1  # a column searched deeper ends on its lowest dense layer (the van's roof or the ground)
+
+
+def test_the_ground_is_the_densest_of_the_columns_lowest_bins():
+    """Under the seen top of the head, the rest of the head is the densest layer: 'densest' ends the column
+    there, 'lowest' on the ground (or the van's roof: both lie in its lowest quarter)."""
+    from qg_dist.query.complete import support_column
+
+    pts, lamp, vans, ground, top = _lamp_over_a_van(np.random.default_rng(5))
+    up = np.array([0.0, 0.0, 1.0])
+    _, densest = support_column(pts[top], pts, up, margin=0.04, bins=128, ground="densest")
+    _, lowest = support_column(pts[top], pts, up, margin=0.04, bins=128, ground="lowest")
+    assert densest > 6.2 and lowest < 2.1
+    with pytest.raises(ValueError, match="unknown ground"):
+        support_column(pts[top], pts, up, ground="highest")
+
+
+def test_connected_to_keeps_what_hangs_from_the_core_not_what_stands_apart():
+    from qg_dist.query.complete import connected_to
+
+    rng = np.random.default_rng(6)
+    core = np.column_stack([rng.uniform(0, 1, 500), rng.uniform(0, 0.2, 500), rng.uniform(5, 5.2, 500)])
+    stem = np.column_stack([rng.uniform(0, 0.1, 800), rng.uniform(0, 0.1, 800), rng.uniform(0, 5, 800)])
+    apart = np.column_stack([rng.uniform(2, 3, 500), rng.uniform(0, 0.2, 500), rng.uniform(0, 1, 500)])
+    got = connected_to(core, np.concatenate([stem, apart]))
+    assert got[:800].all() and not got[800:].any()
+    assert not connected_to(core, np.zeros((0, 3))).any() and not connected_to(np.zeros((0, 3)), stem).any()
+
+
+def test_a_lamp_seen_from_above_gets_its_pole_not_the_van_under_its_arm():
+    """One aerial view lifts the top of a lamp's head. The deep column (searched to the ground, ending on
+    its lowest dense layer, keeping what joins the head, its footprint widened by half its narrower side)
+    restores the pole down to the ground and keeps the van under the head's other end out; the van's roof,
+    seen outside the mask, contradicts. The column of 3 extents ending on its densest bin kept next to
+    none of the pole."""
+    pts, lamp, vans, ground, top = _lamp_over_a_van(np.random.default_rng(7))
+    pts = pts.astype(np.float32)
+    roof = vans[pts[vans, 2] > 1.99]
+    votes = Votes(roof, np.zeros(len(roof), np.int64), np.full(len(roof), 5.0))
+    up = np.array([0.0, 0.0, 1.0])
+    new = complete_instance(pts, top, votes, hull="box", support_up=up, ground_cut=True, column_doublings=3)
+    old = complete_instance(pts, top, votes, hull="box", support_up=up, ground_cut=True)
+    assert np.isin(lamp, new).mean() > 0.9
+    assert np.isin(vans, new).sum() < 0.01 * len(vans) and np.isin(ground, new).sum() < 0.01 * len(ground)
+    assert np.isin(lamp, old).mean() < 0.5
+    sparse = complete_instance(pts, top[::20], votes, hull="box", support_up=up, ground_cut=True, column_doublings=3)
+    assert np.isin(lamp, sparse).mean() > 0.9 and np.isin(vans, sparse).sum() < 0.01 * len(vans)  # 67 seen

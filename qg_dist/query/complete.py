@@ -142,20 +142,43 @@ def support_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, 
 
 
 def support_column(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *, margin: float = 0.0,
-                   bins: int = 64) -> tuple[np.ndarray, float | None]:
+                   bins: int = 64, ground: str = "densest", widen: float = 0.0) -> tuple[np.ndarray, float | None]:
     """bool [m]: which of cand_pos lie in the column under core_pos down to what it rests on. An object
     seen from above (a roof, a canopy, a car's top) lifts its top only; things rest on the ground, so its
     unseen part is the column under its top. The column: the core's footprint on the plane normal to
     ``up`` (the box on the footprint's principal axes, grown by ``margin``), below the core's lowest centre. The ground: the
     densest of ``bins`` height bins of the candidates in the column (a ground layer spans the whole
     footprint; walls, a trunk or legs spread over heights); the column ends one bin above it. Nothing when
-    the column holds fewer than 2 bins' worth of candidates (the object floats, or nothing is under it).
+    the column holds fewer than 128 candidates (2 bins' worth of 64, however many bins: the object floats,
+    or nothing is under it). ``widen``: the footprint also grown by that share of its narrower side.
+    ``ground="lowest"``: the densest of the lowest quarter of the bins
+    (things rest on the ground: under a street lamp's head, the rest of the head is denser than the ground
+    under it, and a car parked under its arm is denser than the street).
     Returns (the members, the height along ``up`` where the column ends, None where no ground was found)."""
-    up = np.asarray(up, np.float64)
-    up = up / max(float(np.linalg.norm(up)), 1e-12)
+    if ground not in ("densest", "lowest"):
+        raise ValueError(f"unknown ground {ground!r} (densest, lowest)")
     out = np.zeros(len(cand_pos), bool)
     if len(core_pos) < 3 or len(cand_pos) == 0:
         return out, None
+    col, ch = column_heights(core_pos, cand_pos, up, margin=margin, widen=widen)
+    if col.sum() < 2 * 64:
+        return out, None
+    counts, edges = np.histogram(ch[col], bins=bins)
+    if ground == "lowest":
+        counts = counts[:max(bins // 4, 1)]
+    top = edges[int(np.argmax(counts)) + 1]
+    out[col] = ch[col] > top
+    return out, float(top)
+
+
+def column_heights(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *,
+                   margin: float = 0.0, widen: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(bool [m]: which of cand_pos lie in the column under core_pos [n >= 3, 3], float [m]: every
+    candidate's height along ``up``). The column: the core's footprint on the plane normal to ``up`` (the
+    box on the footprint's principal axes, grown by ``margin`` and by ``widen`` times its narrower side),
+    below the core's lowest centre."""
+    up = np.asarray(up, np.float64)
+    up = up / max(float(np.linalg.norm(up)), 1e-12)
     h = core_pos @ up
     flat = core_pos - np.outer(h, up)
     centre = col_mean(flat)
@@ -163,16 +186,68 @@ def support_column(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *
     axes = vecs[:, ::-1].T[:2]  # the two largest principal axes: they span the plane normal to up
     a = (flat - centre) @ axes.T
     lo, hi = col_bounds(a)
-    lo, hi = lo - margin, hi + margin
+    grow = margin + widen * float((hi - lo).min())
+    lo, hi = lo - grow, hi + grow
     ch = cand_pos @ up
     b = (cand_pos - np.outer(ch, up) - centre) @ axes.T
-    col = rows_all((b >= lo) & (b <= hi)) & (ch < h.min())
-    if col.sum() < 2 * bins:
-        return out, None
-    counts, edges = np.histogram(ch[col], bins=bins)
-    ground = edges[int(np.argmax(counts)) + 1]
-    out[col] = ch[col] > ground
-    return out, float(ground)
+    return rows_all((b >= lo) & (b <= hi)) & (ch < h.min()), ch
+
+
+def deep_column(positions, core_pos: np.ndarray, up: np.ndarray, *, margin: float, doublings: int = 3,
+                bins: int = 64, widen: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float | None, int]:
+    """(the column's candidate ids, their positions, which of them ``support_column`` keeps, the ground
+    height or None, how many times the search went deeper): the column under core_pos searched to 3 times
+    the core's extent below it, and twice as deep again (at most ``doublings`` times) while what the column
+    holds reaches into the lowest quarter of the searched depth: something stands on a ground below it.
+    The core's size does not say how high it stands: a street lamp's head (1.9 m long) is 6.5 m up, a
+    tower's roof 100 m. The height bins keep their size as the search deepens (``bins`` per 3 extents).
+    A column searched deeper stands under a top small for its height (a lamp's head, a traffic light's
+    box): it ends on the densest of its lowest bins (``support_column``'s "lowest": the rest of the head
+    is denser than the ground under it) and its footprint is widened by ``widen`` times its narrower side
+    (the pole stands half outside the head's footprint); what of it joins the core is the caller's to
+    decide (``connected_to``). A column that reached the ground in 3 extents is as it was: under a roof, a
+    car's top or a canopy, the whole column is the object's, down to the densest layer."""
+    up = np.asarray(up, np.float64) / max(float(np.linalg.norm(up)), 1e-12)
+    lo, hi = col_bounds(core_pos)
+    depth = 3.0 * float(np.linalg.norm(hi - lo)) + margin
+    base = float((core_pos @ up).min())
+    for k in range(doublings + 1):
+        below_lo, below_hi = np.minimum(lo, lo - depth * up), np.maximum(hi, hi - depth * up)
+        col, col_pos = positions.in_box_positions(below_lo - margin, below_hi + margin)
+        col_pos = col_pos.astype(np.float64)
+        if k == doublings or len(core_pos) < 3 or len(col_pos) == 0:
+            break
+        inside, ch = column_heights(core_pos, col_pos, up, margin=margin)
+        if not (inside.any() and float(ch[inside].min()) < base - 0.75 * depth):
+            break
+        depth *= 2.0
+    deep = k > 0
+    if deep and widen > 0:  # the box read covers the widened footprint on any axes
+        reach = margin + widen * float((hi - lo).max())
+        col, col_pos = positions.in_box_positions(below_lo - reach, below_hi + reach)
+        col_pos = col_pos.astype(np.float64)
+    under, top = support_column(core_pos, col_pos, up, margin=margin, bins=bins << k,
+                                ground="lowest" if deep else "densest", widen=widen if deep else 0.0)
+    return col, col_pos, under, top, k
+
+
+def connected_to(core_pos: np.ndarray, pts: np.ndarray, *, k: int = 8, quantile: float = 0.9) -> np.ndarray:
+    """bool [m]: which of pts [m, 3] join core_pos through chains of points (of pts and the core) each within
+    eps of the next: eps the ``quantile`` of the k-th neighbour distances of pts and the core together, the
+    spacing of what they are made of. A column under a lamp's head holds its pole and a van parked under its
+    arm; the pole hangs from the head, the van stands apart."""
+    from qg_dist.query.cluster import knn_scale
+    from qg_dist.query.dbscan import dbscan
+
+    if len(pts) == 0 or len(core_pos) == 0:
+        return np.zeros(len(pts), bool)
+    both = np.concatenate([core_pos, pts]).astype(np.float64)
+    eps = knn_scale(both, k, quantile)
+    if eps <= 0:
+        return np.zeros(len(pts), bool)
+    labels = dbscan(both, eps, 1)
+    mine = np.unique(labels[:len(core_pos)])
+    return np.isin(labels[len(core_pos):], mine[mine >= 0])
 
 
 def under_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *, cells: int = 32) -> np.ndarray:
@@ -219,10 +294,13 @@ def contradicted(ids: np.ndarray, votes: Votes) -> np.ndarray:
 
 def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resolution: int = 96,
                       dilate: int = 1, hull: str = "voxel", support_up: np.ndarray | None = None,
-                      support: str = "column", ground_cut: bool = False) -> np.ndarray:
+                      support: str = "column", ground_cut: bool = False, column_doublings: int = 0,
+                      column_widen: float = 0.5) -> np.ndarray:
     """Sorted ids: core_ids plus the uncontradicted Gaussians inside their hull, and with ``support_up`` (a
     world up) those of the column under the core down to its ground (``support="column"``:
-    ``support_members``; the column is searched to 3 times the core's extent below it) or those no view
+    ``deep_column``: searched to 3 times the core's extent below it, deeper at most ``column_doublings``
+    times while it holds something all the way down; of a column searched deeper, what the views do not
+    contradict and ``connected_to`` the core, its footprint widened by ``column_widen``) or those no view
     showed under the core's own surface (``support="under"``: ``under_members``, within the core's box).
     ``ground_cut`` (with the column): nor what of the hull or the column lies under the ground the column
     ends on plus the hull's margin (the ground layer's own thickness at the object's scale: a box around a
@@ -256,14 +334,17 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
         add = union_sorted([add, cand[below]])
     elif support_up is not None:
         up = np.asarray(support_up, np.float64) / max(float(np.linalg.norm(support_up)), 1e-12)
-        depth = 3.0 * float(np.linalg.norm(hi - lo)) + margin
-        below_lo, below_hi = np.minimum(lo, lo - depth * up), np.maximum(hi, hi - depth * up)
-        col, col_pos = positions.in_box_positions(below_lo - margin, below_hi + margin)
-        col_pos = col_pos.astype(np.float64)
-        under, ground = support_column(core_pos, col_pos, up, margin=margin)
-        if ground_cut and ground is not None:  # the ground layer, to the hull's own margin above its densest bin
-            add = cand[inside & (cand_pos @ up > ground + margin)]
-            under &= col_pos @ up > ground + margin
+        col, col_pos, under, top, deeper = deep_column(positions, core_pos, up, margin=margin,
+                                                       doublings=column_doublings, widen=column_widen)
+        if ground_cut and top is not None:  # the ground layer, to the hull's own margin above its densest bin
+            inside &= cand_pos @ up > top + margin
+            under &= col_pos @ up > top + margin
+        add = cand[inside]
+        if deeper and under.any():  # what the views show as something else bridges nothing
+            under[under] = ~contradicted(col[under], votes)
+            held = inside.copy()  # the core and what its hull keeps: the pole hangs from the head's underside
+            held[inside] = ~contradicted(add, votes)
+            under[under] = connected_to(np.concatenate([core_pos, cand_pos[held]]), col_pos[under])
         add = union_sorted([add, col[under]])
     add = add[~contradicted(add, votes)]
     return union_sorted([core_ids, add])

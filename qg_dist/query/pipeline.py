@@ -236,7 +236,8 @@ def _complete_one(positions, c: np.ndarray, views: list | None, ev: Evidence, cf
         up, support = (world_up if cfg.completion_under else None), "under"
     full = complete_instance(positions, c, ev.votes, resolution=cfg.completion_resolution,
                              dilate=cfg.completion_dilate, hull=hull, support_up=up, support=support,
-                             ground_cut=cfg.completion_ground_cut)
+                             ground_cut=cfg.completion_ground_cut, column_doublings=cfg.completion_column_doublings,
+                             column_widen=cfg.completion_column_widen)
     added = full[~in_sorted(full, c)]  # = np.setdiff1d(full, c): both sorted, unique
     occlusion = cfg.occlusion_votes == "all" or (cfg.occlusion_votes == "few-views" and hull == "box")
     return union_sorted([c, ev.consistent(positions, added, c, cfg.consistency, views, occlusion=occlusion)])
