@@ -406,3 +406,61 @@ def test_a_lamp_seen_from_above_gets_its_pole_not_the_van_under_its_arm():
     assert np.isin(lamp, old).mean() < 0.5
     sparse = complete_instance(pts, top[::20], votes, hull="box", support_up=up, ground_cut=True, column_doublings=3)
     assert np.isin(lamp, sparse).mean() > 0.9 and np.isin(vans, sparse).sum() < 0.01 * len(vans)  # 67 seen
+
+
+def test_a_column_that_reaches_its_ground_in_3_extents_is_as_before():
+    """Under a roof the column reaches the ground within 3 extents: with doublings allowed, completion
+    gives exactly what it gave without (no deeper search, no widening, no connection)."""
+    rng = np.random.default_rng(8)
+    ground, walls, roof = _box_building(rng, 40000)
+    pts = np.concatenate([ground, walls, roof]).astype(np.float32)
+    core = np.arange(len(ground) + len(walls), len(pts))
+    no_votes = Votes(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    up = np.array([0.0, 0.0, 1.0])
+    for cut in (False, True):
+        a = complete_instance(pts, core, no_votes, hull="box", support_up=up, ground_cut=cut, column_doublings=0)
+        b = complete_instance(pts, core, no_votes, hull="box", support_up=up, ground_cut=cut, column_doublings=3)
+        assert np.array_equal(a, b)
+
+
+def test_a_stray_gaussian_below_the_street_does_not_send_the_column_deeper():
+    """A car on a street, one floater 11 m under it (3DGS scenes have them): the column is not searched
+    deeper, so its ground stays the street's top and none of the street under the car comes in."""
+    from qg_dist.query.complete import deep_column
+    from qg_dist.query.positions import as_positions
+
+    rng = np.random.default_rng(9)
+    street = np.column_stack([rng.uniform(-10, 10, 100000), rng.uniform(-10, 10, 100000), rng.uniform(0, 0.05, 100000)])
+    u = rng.uniform(0, 1, (3, 10000))
+    car = np.column_stack([-2.25 + 4.5 * u[0], -0.9 + 1.8 * u[1], 0.03 + 1.47 * u[2]])
+    side = rng.integers(0, 3, 10000)
+    car[side == 0, 0] = np.where(rng.random((side == 0).sum()) < 0.5, -2.25, 2.25)
+    car[side == 1, 1] = np.where(rng.random((side == 1).sum()) < 0.5, -0.9, 0.9)
+    car[side == 2, 2] = 1.5
+    pts = np.concatenate([street, car, [[0.3, 0.1, -11.0]]]).astype(np.float32)
+    top = len(street) + np.flatnonzero(car[:, 2] > 1.49)
+    up = np.array([0.0, 0.0, 1.0])
+    *_, ground, k = deep_column(as_positions(pts), pts[top].astype(np.float64), up, margin=0.09, doublings=3,
+                                widen=0.5)
+    assert k == 0 and ground > 0.0
+    no_votes = Votes(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    got = complete_instance(pts, top, no_votes, hull="box", support_up=up, ground_cut=True, column_doublings=3)
+    assert np.isin(np.arange(len(street)), got).sum() == 0
+
+
+def test_connected_to_merges_crowded_cells_and_keeps_every_chain():
+    """A clump of 20,000 points under a sparse head, beside a sparse stem and a sparse block apart: eps is the
+    sparse spacing, so the clump crowds its cells. The crowded path (cubes of eps/4 diagonal linked within
+    1.5 eps) gives the exact single-link answer here."""
+    from qg_dist.query.complete import connected_to
+
+    rng = np.random.default_rng(10)
+    core = np.column_stack([rng.uniform(0, 1, 300), rng.uniform(0, 0.2, 300), rng.uniform(5, 5.2, 300)])
+    clump = rng.uniform(0, 0.1, (20000, 3)) + [0.0, 0.0, 4.9]
+    stem = np.column_stack([rng.uniform(0, 0.1, 4000), rng.uniform(0, 0.1, 4000), rng.uniform(0, 5, 4000)])
+    apart = np.column_stack([rng.uniform(2, 3, 2000), rng.uniform(0, 0.2, 2000), rng.uniform(0, 1, 2000)])
+    pts = np.concatenate([clump, stem, apart])
+    exact = connected_to(core, pts, crowded=10 ** 9)
+    merged = connected_to(core, pts, crowded=256)
+    assert np.array_equal(exact, merged)
+    assert merged[:24000].all() and not merged[24000:].any()

@@ -142,7 +142,8 @@ def support_members(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, 
 
 
 def support_column(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *, margin: float = 0.0,
-                   bins: int = 64, ground: str = "densest", widen: float = 0.0) -> tuple[np.ndarray, float | None]:
+                   bins: int = 64, ground: str = "densest", widen: float = 0.0,
+                   widen_max: float = np.inf) -> tuple[np.ndarray, float | None]:
     """bool [m]: which of cand_pos lie in the column under core_pos down to what it rests on. An object
     seen from above (a roof, a canopy, a car's top) lifts its top only; things rest on the ground, so its
     unseen part is the column under its top. The column: the core's footprint on the plane normal to
@@ -150,7 +151,8 @@ def support_column(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *
     densest of ``bins`` height bins of the candidates in the column (a ground layer spans the whole
     footprint; walls, a trunk or legs spread over heights); the column ends one bin above it. Nothing when
     the column holds fewer than 128 candidates (2 bins' worth of 64, however many bins: the object floats,
-    or nothing is under it). ``widen``: the footprint also grown by that share of its narrower side.
+    or nothing is under it). ``widen``: the footprint also grown on each side by that share of its narrower
+    side, at most ``widen_max``.
     ``ground="lowest"``: the densest of the lowest quarter of the bins
     (things rest on the ground: under a street lamp's head, the rest of the head is denser than the ground
     under it, and a car parked under its arm is denser than the street).
@@ -160,22 +162,27 @@ def support_column(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *
     out = np.zeros(len(cand_pos), bool)
     if len(core_pos) < 3 or len(cand_pos) == 0:
         return out, None
-    col, ch = column_heights(core_pos, cand_pos, up, margin=margin, widen=widen)
+    col, ch = column_heights(core_pos, cand_pos, up, margin=margin, widen=widen, widen_max=widen_max)
     if col.sum() < 2 * 64:
         return out, None
-    counts, edges = np.histogram(ch[col], bins=bins)
-    if ground == "lowest":
+    if ground == "lowest":  # from the column's 0.5% height quantile: a stray Gaussian below the ground is not it
+        counts, edges = np.histogram(ch[col], bins=bins, range=(float(np.quantile(ch[col], 0.005)),
+                                                               float(ch[col].max())))
         counts = counts[:max(bins // 4, 1)]
+    else:
+        counts, edges = np.histogram(ch[col], bins=bins)
     top = edges[int(np.argmax(counts)) + 1]
     out[col] = ch[col] > top
     return out, float(top)
 
 
 def column_heights(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *,
-                   margin: float = 0.0, widen: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                   margin: float = 0.0, widen: float = 0.0,
+                   widen_max: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """(bool [m]: which of cand_pos lie in the column under core_pos [n >= 3, 3], float [m]: every
     candidate's height along ``up``). The column: the core's footprint on the plane normal to ``up`` (the
-    box on the footprint's principal axes, grown by ``margin`` and by ``widen`` times its narrower side),
+    box on the footprint's principal axes, grown by ``margin`` and by ``widen`` times its narrower side,
+    at most ``widen_max``),
     below the core's lowest centre."""
     up = np.asarray(up, np.float64)
     up = up / max(float(np.linalg.norm(up)), 1e-12)
@@ -186,7 +193,7 @@ def column_heights(core_pos: np.ndarray, cand_pos: np.ndarray, up: np.ndarray, *
     axes = vecs[:, ::-1].T[:2]  # the two largest principal axes: they span the plane normal to up
     a = (flat - centre) @ axes.T
     lo, hi = col_bounds(a)
-    grow = margin + widen * float((hi - lo).min())
+    grow = margin + min(widen * float((hi - lo).min()), widen_max)
     lo, hi = lo - grow, hi + grow
     ch = cand_pos @ up
     b = (cand_pos - np.outer(ch, up) - centre) @ axes.T
@@ -200,11 +207,15 @@ def deep_column(positions, core_pos: np.ndarray, up: np.ndarray, *, margin: floa
     the core's extent below it, and twice as deep again (at most ``doublings`` times) while what the column
     holds reaches into the lowest quarter of the searched depth: something stands on a ground below it.
     The core's size does not say how high it stands: a street lamp's head (1.9 m long) is 6.5 m up, a
-    tower's roof 100 m. The height bins keep their size as the search deepens (``bins`` per 3 extents).
+    tower's roof 100 m. "Reaches": at least 8 of its Gaussians, and 1% of them (a stray Gaussian below the
+    street is not something standing there). The histogram gets twice the bins each time the search
+    deepens, so its bins are no coarser than those of 3 extents.
     A column searched deeper stands under a top small for its height (a lamp's head, a traffic light's
     box): it ends on the densest of its lowest bins (``support_column``'s "lowest": the rest of the head
-    is denser than the ground under it) and its footprint is widened by ``widen`` times its narrower side
-    (the pole stands half outside the head's footprint); what of it joins the core is the caller's to
+    is denser than the ground under it) and its footprint is widened on each side by ``widen`` times its
+    narrower side, at most 4 of the core's point spacings (the 0.9 quantile of its 8th-neighbour distances:
+    the pole stands half outside the head's footprint, and what touches a tower's wall is not the tower's);
+    what of it joins the core is the caller's to
     decide (``connected_to``). A column that reached the ground in 3 extents is as it was: under a roof, a
     car's top or a canopy, the whole column is the object's, down to the densest layer."""
     up = np.asarray(up, np.float64) / max(float(np.linalg.norm(up)), 1e-12)
@@ -218,24 +229,42 @@ def deep_column(positions, core_pos: np.ndarray, up: np.ndarray, *, margin: floa
         if k == doublings or len(core_pos) < 3 or len(col_pos) == 0:
             break
         inside, ch = column_heights(core_pos, col_pos, up, margin=margin)
-        if not (inside.any() and float(ch[inside].min()) < base - 0.75 * depth):
-            break
+        low = int((ch[inside] < base - 0.75 * depth).sum())
+        if low < max(_REACH_MIN, _REACH_SHARE * int(inside.sum())):  # a stray Gaussian below the street is not
+            break                                                     # something standing on a ground
         depth *= 2.0
     deep = k > 0
+    widen_max = 0.0
     if deep and widen > 0:  # the box read covers the widened footprint on any axes
-        reach = margin + widen * float((hi - lo).max())
+        from qg_dist.query.cluster import knn_scale
+
+        widen_max = _WIDEN_SPACINGS * knn_scale(core_pos, 8, 0.9)
+        reach = margin + min(widen * float((hi - lo).max()), widen_max)
         col, col_pos = positions.in_box_positions(below_lo - reach, below_hi + reach)
         col_pos = col_pos.astype(np.float64)
     under, top = support_column(core_pos, col_pos, up, margin=margin, bins=bins << k,
-                                ground="lowest" if deep else "densest", widen=widen if deep else 0.0)
+                                ground="lowest" if deep else "densest", widen=widen if deep else 0.0,
+                                widen_max=widen_max)
     return col, col_pos, under, top, k
 
 
-def connected_to(core_pos: np.ndarray, pts: np.ndarray, *, k: int = 8, quantile: float = 0.9) -> np.ndarray:
+_REACH_MIN, _REACH_SHARE = 8, 0.01  # deeper: at least this many, and this share, of the column in its lowest quarter
+_WIDEN_SPACINGS = 4.0  # the widening is at most this many of the core's point spacings
+
+
+def connected_to(core_pos: np.ndarray, pts: np.ndarray, *, k: int = 8, quantile: float = 0.9,
+                 crowded: int = 256) -> np.ndarray:
     """bool [m]: which of pts [m, 3] join core_pos through chains of points (of pts and the core) each within
     eps of the next: eps the ``quantile`` of the k-th neighbour distances of pts and the core together, the
     spacing of what they are made of. A column under a lamp's head holds its pole and a van parked under its
-    arm; the pole hangs from the head, the van stands apart."""
+    arm; the pole hangs from the head, the van stands apart.
+
+    Single-link DBSCAN (min_samples 1) compares the points of a grid cell with each other, which is
+    quadratic in a cell's count: where the column is much denser in places than eps says (a clump beside a
+    sparse spread), cells of more than ``crowded`` points are first merged into one point per cube of eps/4
+    diagonal (its centroid), and those are linked within 1.5 eps: every chain of the points is kept (two
+    points within eps lie in cubes whose centroids are within 1.5 eps), and points up to 2 eps apart may
+    join."""
     from qg_dist.query.cluster import knn_scale
     from qg_dist.query.dbscan import dbscan
 
@@ -243,9 +272,19 @@ def connected_to(core_pos: np.ndarray, pts: np.ndarray, *, k: int = 8, quantile:
         return np.zeros(len(pts), bool)
     both = np.concatenate([core_pos, pts]).astype(np.float64)
     eps = knn_scale(both, k, quantile)
-    if eps <= 0:
+    if not eps > 0:
         return np.zeros(len(pts), bool)
-    labels = dbscan(both, eps, 1)
+    lo = col_bounds(both)[0]
+    _, per_cell = np.unique(np.floor((both - lo) / eps).astype(np.int64), axis=0, return_counts=True)
+    if per_cell.max() <= crowded:
+        labels = dbscan(both, eps, 1)
+    else:
+        side = eps / (4.0 * np.sqrt(3.0))
+        _, cube, n_in = np.unique(np.floor((both - lo) / side).astype(np.int64), axis=0, return_inverse=True,
+                                  return_counts=True)
+        cube = cube.reshape(-1)
+        centres = np.stack([np.bincount(cube, both[:, a], len(n_in)) for a in range(3)], axis=1) / n_in[:, None]
+        labels = dbscan(centres, 1.5 * eps, 1)[cube]
     mine = np.unique(labels[:len(core_pos)])
     return np.isin(labels[len(core_pos):], mine[mine >= 0])
 
@@ -300,7 +339,8 @@ def complete_instance(positions, core_ids: np.ndarray, votes: Votes, *, resoluti
     world up) those of the column under the core down to its ground (``support="column"``:
     ``deep_column``: searched to 3 times the core's extent below it, deeper at most ``column_doublings``
     times while it holds something all the way down; of a column searched deeper, what the views do not
-    contradict and ``connected_to`` the core, its footprint widened by ``column_widen``) or those no view
+    contradict and ``connected_to`` the core and what its hull keeps, its footprint widened by
+    ``column_widen``) or those no view
     showed under the core's own surface (``support="under"``: ``under_members``, within the core's box).
     ``ground_cut`` (with the column): nor what of the hull or the column lies under the ground the column
     ends on plus the hull's margin (the ground layer's own thickness at the object's scale: a box around a
