@@ -178,8 +178,8 @@ def test_a_view_casts_no_out_vote_where_what_it_shows_lies_in_front_of_a_gaussia
     hi, hj, hok = project_pixels(both, cam)
     assert hok.all() and not mask[hj, hi].any()  # both land outside the mask
     assert max_id[hj[0], hi[0]] < 480 and max_id[hj[1], hi[1]] >= 680  # on the wall; on the ground
-    blind = consistency(ids, both, [c.view_mask(occlusion=0.01)])
-    aware = consistency(ids, both, [c.view_mask(occlusion=0.01)], occlusion=True)
+    blind = consistency(ids, both, [c.view_mask(depth_margin=0.01)])
+    aware = consistency(ids, both, [c.view_mask(depth_margin=0.01)], occlusion=True)
     assert np.array_equal(consistency(ids, both, [c.view_mask()], occlusion=True), blind, equal_nan=True)
     assert blind.tolist() == [0.0, 0.0]  # without the depth: both voted out
     assert np.isnan(aware[0]) and aware[1] == 0.0  # behind the wall: no evidence; in front of the ground: out

@@ -44,6 +44,10 @@ class Camera:
     def center(self) -> np.ndarray:  # [3] camera centre in world space
         return -np.asarray(self.R, np.float64).T @ np.asarray(self.t, np.float64)
 
+    def depth(self, points) -> np.ndarray:  # [n] camera-space z of world points [n, 3], float64
+        return np.asarray(points, np.float64) @ np.asarray(self.R, np.float64)[2] + float(
+            np.ravel(np.asarray(self.t, np.float64))[2])
+
     @property
     def viewmat(self) -> np.ndarray:  # [4, 4] world-to-camera
         m = np.eye(4)

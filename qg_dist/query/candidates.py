@@ -46,12 +46,9 @@ def winner_depth(v: RenderedView, positions) -> np.ndarray:
     from scipy.ndimage import maximum_filter
 
     ids, valid, inv = v.pixel_ids()
-    cam = v.camera
     z = np.full(v.max_id.size, np.inf, np.float32)
     if len(ids):
-        p = positions.take(ids).astype(np.float64)
-        zi = p @ np.asarray(cam.R, np.float64)[2] + float(np.asarray(cam.t, np.float64).reshape(3)[2])
-        z[valid] = zi[inv]
+        z[valid] = v.camera.depth(positions.take(ids))[inv]
     far = maximum_filter(z.reshape(v.max_id.shape), size=3, mode="nearest")
     return far.astype(np.float16)
 
@@ -96,11 +93,11 @@ class ViewCandidates:
     def has_mask(self) -> bool:
         return bool(self.mask_bits.any())
 
-    def view_mask(self, occlusion: float | None = None) -> ViewMask:
-        """The mask as the consistency stage sees it (qg_dist/query/consistency.py); ``occlusion``: the
+    def view_mask(self, depth_margin: float | None = None) -> ViewMask:
+        """The mask as the consistency stage sees it (qg_dist/query/consistency.py); ``depth_margin``: the
         relative depth margin by which what the view shows must lie in front of a Gaussian it does not show
         for its out vote there to be dropped (None: no such test; nor without the view's depth)."""
-        depth = self.totals.depth if occlusion is not None else None
+        depth = self.totals.depth if depth_margin is not None else None
         if self.camera is None:
             raise ValueError(f"view {self.index}: candidates without their camera")
         made = getattr(self, "grown_crop", None)  # set by run/fastlift.py: the mask and its band on its box
@@ -109,9 +106,9 @@ class ViewCandidates:
             grown = np.zeros(self.shape, bool)  # = mask | boundary_band(mask, band): the band lies inside the box
             grown[r0:r1, c0:c1] = np.unpackbits(bits, count=(r1 - r0) * (c1 - c0)).reshape(r1 - r0, c1 - c0)
             return ViewMask(self.camera, grown, float(self.against), self.in_ids, self.totals.ids, depth,
-                            float(occlusion or 0.0))
+                            float(depth_margin or 0.0))
         return view_mask(self.camera, self.mask, self.band, self.against, self.in_ids, self.totals.ids,
-                         depth=depth, margin=float(occlusion or 0.0))
+                         depth=depth, margin=float(depth_margin or 0.0))
 
     def votes(self) -> Votes:
         """Pixels each Gaussian the view sees wins inside the mask, and outside it beyond the boundary band

@@ -143,8 +143,7 @@ def consistency_reference(ids: np.ndarray, points: np.ndarray, views: list[ViewM
         hit = ok & vm.grown[j, i]
         miss = ok & ~hit
         if occlusion and vm.depth is not None:  # what the view shows there lies in front of one it does not
-            cam = vm.camera
-            z = np.asarray(points, np.float64) @ np.asarray(cam.R, np.float64)[2] + float(np.ravel(cam.t)[2])
+            z = vm.camera.depth(points)
             far = np.asarray(vm.depth, np.float16)[j, i].astype(np.float64)  # half precision, as the kernel reads
             miss &= ~(~vis & (far < z * (1.0 - vm.margin)))
         vin += hit

@@ -116,12 +116,12 @@ class Evidence:
         return ids[consistent(ids, positions.take(ids), views, threshold, occlusion=occlusion)]
 
 
-def lift(cands: list[ViewCandidates], purity: float, stages: dict, occlusion: float | None = None) -> Evidence:
+def lift(cands: list[ViewCandidates], purity: float, stages: dict, depth_margin: float | None = None) -> Evidence:
     """Algorithm 1 over the views, then the purity filter: drop Gaussians winning less than ``purity`` of
-    their pixels inside the masks (``stages``: ids after lifting and after purity). ``occlusion``: the
+    their pixels inside the masks (``stages``: ids after lifting and after purity). ``depth_margin``: the
     masks' occlusion test for the consistency stage (ViewCandidates.view_mask), None for none."""
     views = [c for c in cands if c.has_mask]
-    per_view = thread_map(lambda c: (c.votes(), c.view_mask(occlusion)), views)  # each view on its own
+    per_view = thread_map(lambda c: (c.votes(), c.view_mask(depth_margin)), views)  # each view on its own
     with_mask = [v for v, _ in per_view]
     votes = merge_votes(with_mask)
     lifted = [vv.ids[vv.inside > 0] for vv in with_mask]
